@@ -1,0 +1,24 @@
+"""The error types every part of ihvs raises for conditions a user can act on.
+
+Each message names the problem and the fix; the CLI prints it without a traceback.
+"""
+
+
+class IhvsError(Exception):
+    """Base of every error ihvs raises on purpose."""
+
+
+class ConfigError(IhvsError):
+    """A config file is missing, malformed, or asks for something impossible or unsafe."""
+
+
+class DataError(IhvsError):
+    """A dataset is missing, truncated, corrupt, or does not fit what uses it."""
+
+
+class CheckpointError(IhvsError):
+    """A model file is missing, corrupt, foreign, or does not fit the cell it is used with."""
+
+
+class ControlError(IhvsError):
+    """The control loop stopped the arm on purpose (overruns, divergence, guard refusal)."""
