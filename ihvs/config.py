@@ -140,9 +140,12 @@ class Supply(StrictModel):
 
 
 class Motion(StrictModel):
-    servo_clearance_mm: float = Field(15.0, gt=2, le=200)  # product bottom above the rim while servoing
+    servo_clearance_mm: float = Field(15.0, gt=2, le=200)  # held product above the rim and placed neighbours
     release_gap_mm: float = Field(1.0, ge=0, le=10)  # product bottom above the floor at release
     approach_mm: float = Field(30.0, gt=0, le=200)  # above the supply before descending to pick
+    # The pads stop this far above the product's top: the suction cups seal across it, and the
+    # arm does not press the product into what it stands on.
+    pick_gap_mm: float = Field(0.5, ge=0, le=1.5)
 
 
 CropTable = dict[str, tuple[int, int, int, int]]
@@ -193,8 +196,10 @@ class ProductConfig(StrictModel):
 
     @property
     def servo_z_m(self) -> float:
-        """TCP height (pads on the product's top face) while servoing above the box."""
-        return self.rim_z_m + (self.motion.servo_clearance_mm + self.size.height_mm) / 1000.0
+        """TCP height (pads on the product's top face) while servoing: the held product's bottom
+        clears the rim and the tops of placed neighbours (which may stand above the rim)."""
+        obstacle = max(self.rim_z_m, self.floor_z_m + self.size.height_mm / 1000.0)
+        return obstacle + (self.motion.servo_clearance_mm + self.size.height_mm) / 1000.0
 
     @property
     def place_z_m(self) -> float:
@@ -202,7 +207,13 @@ class ProductConfig(StrictModel):
 
     @property
     def supply_pick_z_m(self) -> float:
-        return self.supply.surface_z_m + self.size.height_mm / 1000.0
+        """TCP height to pick a product waiting at the supply."""
+        return self.supply.surface_z_m + (self.size.height_mm + self.motion.pick_gap_mm) / 1000.0
+
+    @property
+    def box_pick_z_m(self) -> float:
+        """TCP height to pick a product standing in its slot (data collection)."""
+        return self.floor_z_m + (self.size.height_mm + self.motion.pick_gap_mm) / 1000.0
 
     def crop_for(self, role: str, serial: str, width: int, height: int, source: str = "") -> Crop:
         key = crop_key(serial, width, height)

@@ -19,8 +19,12 @@ class SimArmConfig(StrictModel):
     type: Literal["sim"]
     limits: ArmLimits
     # The emulated controller trips a protective stop when the TCP lags its own reference by
-    # more than this (the UR's deviation / force monitor), e.g. when a product hits a wall.
+    # more than this (a joint at its limit, out of reach) ...
     protective_stop_deviation_m: float = Field(0.004, gt=0, le=0.05)
+    # ... or when the tool or the held product is pushed harder than this (the UR's force
+    # limit), e.g. a product lowered onto a wall. Below the vacuum's ~40 N hold, so a blocked
+    # product stays in the hand.
+    protective_stop_force_n: float = Field(25.0, gt=0, le=150.0)
 
 
 class SimGripperConfig(StrictModel):
@@ -48,7 +52,7 @@ class CameraMount(StrictModel):
 
 
 class ToolConfig(StrictModel):
-    hand_camera: CameraMount = CameraMount(pos_mm=(-45.0, 0.0, 65.0), look_at_mm=(-45.0, 0.0, -100.0))
+    hand_camera: CameraMount = CameraMount(pos_mm=(-60.0, 0.0, 70.0), look_at_mm=(-60.0, 0.0, -100.0))
     inhand_camera: CameraMount = CameraMount(pos_mm=(75.0, 0.0, 10.0), look_at_mm=(20.0, 0.0, -25.0))
     pad_spacing_mm: float = Field(40.0, gt=0, le=200)  # two pads along the product's long axis
     pad_radius_mm: float = Field(9.0, gt=0, le=30)

@@ -22,11 +22,21 @@ TOOL_BODY_LENGTH_M = 0.075
 # Tool frame = flange frame. With the tool pointing down, tool axes map to base axes by this
 # rotation (x stays, y and z flip): R_base_from_tool = diag(1, -1, -1).
 TOOL_DOWN_R = np.diag([1.0, -1.0, -1.0])
-# Contacts within this distance of a pad count as "touching" for suction, without any force.
-PAD_TOUCH_MARGIN_M = 0.0015
+# A product this close to a pad counts as touching it (suction seals over a small gap).
+PAD_TOUCH_M = 0.0015
 PARK_XY = (0.0, -0.45)  # products not in play wait here, out of every camera's view
 
 GROUP_VISUAL, GROUP_COLLISION = 1, 3
+# Stiffer than MuJoCo's default contact (0.02 s): cardboard on cardboard under the arm's push
+# should give a fraction of a millimetre, not several.
+CONTACT_SOLREF = [0.005, 1.0]
+# Collision bits. MuJoCo collides two geoms when (contype1 & conaffinity2) or (contype2 &
+# conaffinity1). Pads touch products, box and table; a held product touches everything except
+# the pads holding it (the weld, not a contact, carries it); a parked product touches nothing.
+PAD_BITS = (2, 3)
+PRODUCT_BITS = (1, 3)
+HELD_PRODUCT_BITS = (4, 1)
+PARKED_BITS = (0, 0)
 
 
 @dataclass
@@ -84,7 +94,7 @@ def _add_tool(spec: mujoco.MjSpec, world: SimWorldConfig) -> float:
         tool.add_geom(
             name=f"pad{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[pad_r, pad_h / 2, 0],
             pos=[0, side * spacing / 2, TOOL_BODY_LENGTH_M + pad_h / 2], rgba=[0.1, 0.1, 0.1, 1],
-            margin=PAD_TOUCH_MARGIN_M, gap=PAD_TOUCH_MARGIN_M, friction=[1.0, 0.02, 0.001], density=0,
+            friction=[1.0, 0.02, 0.001], density=0, solref=CONTACT_SOLREF, contype=PAD_BITS[0], conaffinity=PAD_BITS[1],
         )
     tool.mass, tool.ipos, tool.inertia, tool.explicitinertial = 0.65, [0, 0, 0.04], [5e-4, 5e-4, 3e-4], True
     tool.add_site(name="tcp", pos=[0, 0, tcp_z], size=[0.004, 0, 0], group=GROUP_VISUAL)
@@ -92,6 +102,7 @@ def _add_tool(spec: mujoco.MjSpec, world: SimWorldConfig) -> float:
     for role, mount in (("hand", tool_cfg.hand_camera), ("inhand", tool_cfg.inhand_camera)):
         pos, xyaxes = _camera_axes(mount, tcp_in_tool)
         camera = tool.add_camera(name=f"{role}_camera", pos=pos.tolist(), fovy=mount.fovy_deg)
+        camera.alt.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES
         camera.alt.xyaxes = xyaxes.tolist()
         # A small housing (visual) so the camera shows in overview renders; never collides.
         tool.add_geom(
@@ -112,7 +123,7 @@ def _add_box(spec: mujoco.MjSpec, product: ProductConfig, colour) -> None:
     cy = box.slot0_xy_m[1]
     body = spec.worldbody.add_body(name="box", pos=[cx, cy, box.table_z_m])
     rgba = [c / 255 for c in colour] + [1]
-    common = dict(type=mujoco.mjtGeom.mjGEOM_BOX, rgba=rgba, friction=[0.6, 0.01, 0.001])
+    common = dict(type=mujoco.mjtGeom.mjGEOM_BOX, rgba=rgba, friction=[0.6, 0.01, 0.001], solref=CONTACT_SOLREF)
     body.add_geom(name="box_floor", size=[inner_x / 2 + wall, inner_y / 2 + wall, floor / 2], pos=[0, 0, floor / 2], **common)
     for name, size, pos in (
         ("box_wall_xneg", [wall / 2, inner_y / 2 + wall, height / 2], [-(inner_x + wall) / 2, 0, height / 2]),
@@ -134,7 +145,8 @@ def _add_products(spec: mujoco.MjSpec, product: ProductConfig, label: np.ndarray
         body.add_freejoint(name=f"product{i}")
         body.add_geom(
             name=f"product{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=half, material="label",
-            mass=product.mass_kg, friction=[0.6, 0.01, 0.001],
+            mass=product.mass_kg, friction=[0.6, 0.01, 0.001], solref=CONTACT_SOLREF,
+            contype=PRODUCT_BITS[0], conaffinity=PRODUCT_BITS[1],
         )
         spec.add_equality(
             name=f"vacuum{i}", type=mujoco.mjtEq.mjEQ_WELD, name1="tool", name2=f"product{i}",

@@ -14,7 +14,8 @@ arm:
     workspace:                # both products' boxes and supplies with 25 mm to spare
       min_m: [-0.25, 0.08, 0.03]
       max_m: [0.30, 0.36, 0.30]
-  protective_stop_deviation_m: 0.004
+  protective_stop_deviation_m: 0.004   # TCP behind its own reference: blocked or out of reach
+  protective_stop_force_n: 25          # the UR force limit, set below the vacuum's ~40 N hold
 
 gripper:
   type: sim
@@ -24,14 +25,14 @@ cameras:
   hand:
     type: sim
     serial: SIM-HAND-01
-    width: 640
-    height: 480
+    width: 424               # a D405 colour mode (16:9, its full 87 x 58 degree field of view);
+    height: 240              # larger modes cost more render time than the 64 x 64 input gains
     fps: 30
   inhand:
     type: sim
     serial: SIM-INHAND-01
-    width: 640
-    height: 480
+    width: 424
+    height: 240
     fps: 30
 
 control:

@@ -27,4 +27,5 @@ motion:
   servo_clearance_mm: 15
   release_gap_mm: 1
   approach_mm: 30
+  pick_gap_mm: 0.5            # pads stop this far above the product top; the cups seal across it
 crops: {}

@@ -23,7 +23,8 @@ supply:                        # where the next product waits (the sequential ta
   xy_m: [0.25, 0.17]
   surface_z_m: 0.0
 motion:
-  servo_clearance_mm: 15       # product bottom above the box rim while servoing
+  servo_clearance_mm: 15       # held product above the rim and the placed neighbours
   release_gap_mm: 1
   approach_mm: 30
+  pick_gap_mm: 0.5            # pads stop this far above the product top; the cups seal across it
 crops: {}

@@ -59,6 +59,11 @@
     </body>
   </worldbody>
 
+  <keyframe>
+    <!-- Tool pointing straight down, TCP about 0.15 m above the table at (0, 0.3): above the box. -->
+    <key name="home" qpos="-2.023 -1.688 1.742 -1.625 -1.571 -0.452" ctrl="-2.023 -1.688 1.742 -1.625 -1.571 -0.452"/>
+  </keyframe>
+
   <actuator>
     <position name="shoulder_pan" joint="shoulder_pan" class="ur3e"/>
     <position name="shoulder_lift" joint="shoulder_lift" class="ur3e"/>

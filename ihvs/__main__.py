@@ -1,0 +1,7 @@
+"""``python -m ihvs``: the same as the ``ihvs`` command."""
+
+import sys
+
+from ihvs.cli import main
+
+sys.exit(main())
