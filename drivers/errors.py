@@ -57,3 +57,16 @@ class GripperFaultError(DeviceError):
     def __init__(self, message: str, device: str = "", code: int = 0):
         super().__init__(message, device)
         self.code = code
+
+
+class CorruptFrameError(ConnectionLostError):
+    """Bytes came back but no valid frame (CRC or framing error): wiring, termination, baud rate."""
+
+
+class DeviceTimeoutError(DeviceError):
+    """The device answers but did not reach the requested state within its timeout."""
+
+
+class GripTimeoutError(GripError, GripperFaultError):
+    """The gripper itself reported its grip timeout (no object before rSP ran out): both a failed
+    grip and a device fault code, so either ``except`` clause catches it."""

@@ -18,7 +18,7 @@ import sys
 from ihvs.errors import IhvsError
 
 # The explicit list of commands, in the order ``ihvs --help`` shows them.
-COMMANDS = ("snapshot",)
+COMMANDS = ("snapshot", "doctor")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log device and loop details")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"ihvs.cli.{name}").add_parser(sub)
+        importlib.import_module(f"ihvs.cli.{name.replace('-', '_')}").add_parser(sub)
     return parser
 
 
