@@ -11,6 +11,7 @@ from pydantic import Field, model_validator
 
 from ihvs.drivers.limits import ArmLimits
 from ihvs.schema import StrictModel
+from ihvs.sim.faults import Fault
 
 Vec3 = tuple[float, float, float]
 
@@ -49,6 +50,9 @@ class CameraMount(StrictModel):
     pos_mm: Vec3
     look_at_mm: Vec3
     fovy_deg: float = Field(58.0, gt=10, lt=120)  # D405 colour: 87 x 58 degrees at 16:9
+    # Rotation about the viewing axis, right-handed about the look direction: a camera mounted
+    # turned on its bracket (what ``ihvs calibrate check`` must detect).
+    roll_deg: float = Field(0.0, ge=-180, le=180)
 
 
 class ToolConfig(StrictModel):
@@ -85,6 +89,7 @@ class SimWorldConfig(StrictModel):
     tool: ToolConfig = ToolConfig()
     variation: Variation = Variation()
     scene: InitialScene = InitialScene()
+    faults: list[Fault] = []  # injected into the fakes (sim/faults.py); none by default
 
     @model_validator(mode="after")
     def _check(self) -> "SimWorldConfig":

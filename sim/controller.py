@@ -78,6 +78,11 @@ class CartesianController:
         self._commanded = False  # a speed command, or the ramp down after one, is in progress
         self.data.ctrl[self.index.arm_actuators] = self.q_ref
 
+    def trip(self) -> None:
+        """Enter protective stop now (the safety system's decision, or an injected fault)."""
+        self.protective_stop = True
+        self.hold_after_trip()
+
     def clear_protective_stop(self) -> None:
         self.protective_stop = False
         self.hold()
@@ -112,8 +117,7 @@ class CartesianController:
             return
         self._steps += 1
         if self._steps % FORCE_CHECK_EVERY == 0 and self.contact_force() > self.force_limit:
-            self.protective_stop = True
-            self.hold_after_trip()
+            self.trip()
             return
         if not self.moving:
             # Standing still the servos hold q_ref; correcting the small sag under load now and
@@ -155,8 +159,7 @@ class CartesianController:
         err = self._err
         np.subtract(self.ref_pos, pos, out=err[:3])
         if err[0] * err[0] + err[1] * err[1] + err[2] * err[2] > self.deviation_limit**2:
-            self.protective_stop = True
-            self.hold_after_trip()
+            self.trip()
             return
         mujoco.mju_mat2Quat(self._quat, data.site_xmat[index.tcp_site])
         mujoco.mju_negQuat(self._neg, self._quat)

@@ -16,6 +16,7 @@ from ihvs.drivers.base import (
     Arm,
     Camera,
     ColorMode,
+    ConnectionLostError,
     Frame,
     FrameTimeoutError,
     GripError,
@@ -81,6 +82,8 @@ class SimArm(Arm):
         }
 
     def _check(self) -> None:
+        if self.world.faults.arm_fault(self.world.time) == "connection_lost":
+            self._lose_connection()
         if self.world.controller.protective_stop:
             raise ProtectiveStopError(
                 f"{self.name} is in protective stop (the TCP was blocked or left its path); "
@@ -88,10 +91,24 @@ class SimArm(Arm):
                 self.name,
             )
 
+    def _lose_connection(self) -> None:
+        # The controller's watchdog stops the arm when we fall silent; we only see the silence.
+        self.world.controller.stop()
+        raise ConnectionLostError(
+            f"{self.name} stopped answering (injected: connection lost); the controller's watchdog "
+            "stopped the arm: check the network cable and the controller, then reconnect",
+            self.name,
+        )
+
     def _tcp_pose(self) -> np.ndarray:
+        if self.world.faults.arm_fault(self.world.time) == "connection_lost":
+            self._lose_connection()
         return self.world.tcp_pose()
 
     def _speed_l(self, velocity: np.ndarray, acceleration: float) -> None:
+        fault = self.world.faults.command_fault(self.world.time)
+        if fault == "protective_stop":
+            self.world.controller.trip()
         self._check()
         self._outside_stop = False
         self.world.controller.speed(velocity, acceleration)
@@ -191,6 +208,7 @@ class SimCamera(Camera):
         self.config = config
         self.role = role
         self.world = world
+        self._last_frame: Frame | None = None
 
     @classmethod
     def from_config(cls, config: SimCameraConfig, name: str, context) -> "SimCamera":
@@ -198,7 +216,7 @@ class SimCamera(Camera):
         return cls(name, config, role, shared_world(context))
 
     def _connect(self) -> None:
-        pass
+        self._last_frame = None
 
     def _disconnect(self) -> None:
         pass
@@ -208,6 +226,34 @@ class SimCamera(Camera):
         return {"serial": self.serial, "mode": f"{mode.width}x{mode.height}@{mode.fps}", "simulated": True}
 
     def _read(self, timeout_s: float) -> Frame:
+        fault = self.world.faults.camera_fault(self.role, self.world.time)
+        if fault is None:
+            frame = self._next_frame(timeout_s)
+        elif fault.kind == "camera_freeze" and self._last_frame is not None:
+            return self._last_frame  # the same frame again: the base class must refuse it
+        elif fault.kind == "camera_dead":
+            self.world.advance_to(self.world.time + timeout_s)
+            raise FrameTimeoutError(f"{self.name} (serial {self.serial}): no frame within {timeout_s:.2f} s", self.name)
+        elif fault.kind == "camera_drop":
+            self._skip_frame()
+            frame = self._next_frame(timeout_s)
+        elif fault.kind == "camera_late":
+            frame = self._next_frame(timeout_s)
+            self.world.advance_to(self.world.time + fault.late_s)  # delivered late_s after capture
+        else:
+            frame = self._next_frame(timeout_s)
+        self._last_frame = frame
+        return frame
+
+    def _skip_frame(self) -> None:
+        """Let one frame pass unread (it is lost on the way)."""
+        fps = self.color_mode.fps
+        number = math.floor(self.world.time * fps + 1e-9)
+        last = self._last_frame_number if self._last_frame_number is not None else number - 1
+        # The frame that would come next (the newest unread, or the one after the last read) is lost.
+        self.world.advance_to((max(number, last + 1) + 1) / fps + self.world.dt)
+
+    def _next_frame(self, timeout_s: float) -> Frame:
         fps = self.color_mode.fps
         number = math.floor(self.world.time * fps + 1e-9)
         if self._last_frame_number is not None and number <= self._last_frame_number:

@@ -71,6 +71,9 @@ def _camera_axes(mount: CameraMount, tcp_in_tool: np.ndarray) -> tuple[np.ndarra
     x_axis = np.cross(forward, up)
     x_axis /= np.linalg.norm(x_axis)
     y_axis = np.cross(x_axis, forward)
+    if mount.roll_deg:
+        roll = np.radians(mount.roll_deg)
+        x_axis, y_axis = (x_axis * np.cos(roll) - y_axis * np.sin(roll), y_axis * np.cos(roll) + x_axis * np.sin(roll))
     to_tool = TOOL_DOWN_R.T
     return tcp_in_tool + to_tool @ pos, np.concatenate([to_tool @ x_axis, to_tool @ y_axis])
 

@@ -18,12 +18,14 @@ import numpy as np
 
 from ihvs.config import CellConfig, ProductConfig, pose
 from ihvs.sim.controller import CartesianController
+from ihvs.sim.faults import FaultInjector
 from ihvs.sim.scene import PARK_XY, PARKED_BITS, PRODUCT_BITS, build_model
 from ihvs.sim.vacuum import Vacuum
 
 HOME_LIFT_M = 0.05  # home: this far above the servo height over slot 1
 SETTLE_S = 0.1  # physics time a reset lets resting products settle
 FEED_CHECK_S = 0.25  # how often the supply feeder looks whether the supply spot is free
+FAULT_CHECK_STEPS = 10  # timed faults are looked at 50 times a simulated second
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class SimWorld:
             self.model, self.data, self.index, cell.arm.protective_stop_deviation_m, cell.arm.protective_stop_force_n
         )
         self.vacuum = Vacuum(self.model, self.data, self.index, on_attach=self._held_geom_changed)
+        self.faults = FaultInjector(self.config.faults)
         self._renderers: dict[str, mujoco.Renderer] = {}
         self._step_hooks: list[tuple[int, Callable[[], None]]] = []
         self._steps = 0
@@ -85,12 +88,21 @@ class SimWorld:
         self.vacuum.update()
         mujoco.mj_step(self.model, self.data)
         self._steps += 1
+        if self.faults.active and self._steps % FAULT_CHECK_STEPS == 0:
+            self._inject_timed_faults()
         for every, hook in self._step_hooks:
             if self._steps % every == 0:
                 hook()
         if self.product is not None and self.data.time >= self._next_feed_check:
             self._next_feed_check = self.data.time + FEED_CHECK_S
             self._feed_supply()
+
+    def _inject_timed_faults(self) -> None:
+        for kind in self.faults.timed_faults(self.data.time):
+            if kind == "vacuum_loss":
+                self.vacuum.drop()
+            elif kind == "protective_stop":
+                self.controller.trip()
 
     def advance_to(self, t: float) -> None:
         """Step physics until simulated time reaches ``t`` (to within half a step)."""
