@@ -20,5 +20,10 @@ class CheckpointError(IhvsError):
     """A model file is missing, corrupt, foreign, or does not fit the cell it is used with."""
 
 
+class CalibrationError(IhvsError):
+    """A calibration could not measure what it needs: the view, the scene or the motion is not as
+    it requires."""
+
+
 class ControlError(IhvsError):
     """The control loop stopped the arm on purpose (overruns, divergence, guard refusal)."""

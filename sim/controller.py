@@ -23,7 +23,7 @@ JOINT_SPEED_LIMIT = np.radians([180, 180, 180, 360, 360, 360])
 DAMPING = 0.01  # damped least squares lambda: bounded joint speeds near singularities
 TRACKING_GAIN = 40.0  # 1/s, pulls the TCP onto its reference (tracking error decays in ~25 ms)
 STOP_DECELERATION = 10.0  # m/s^2, ur_rtde's speedStop default
-IDLE_TRACK_EVERY = 10  # steps between tracking corrections while standing still
+IDLE_TRACK_EVERY = 5  # steps between tracking corrections while standing still
 FORCE_CHECK_EVERY = 4  # steps between force-limit checks (125 Hz)
 
 
@@ -120,11 +120,11 @@ class CartesianController:
             self.trip()
             return
         if not self.moving:
-            # Standing still the servos hold q_ref; correcting the small sag under load now and
-            # then keeps the TCP on its reference at a tenth of the cost.
+            # Standing still the servos hold q_ref; correcting the small sag under load every few
+            # steps (with the same gain per second) keeps the TCP on its reference for less.
             self._idle_steps += 1
             if self._idle_steps % IDLE_TRACK_EVERY == 0:
-                self._track(dt)
+                self._track(dt * IDLE_TRACK_EVERY)
             return
         if self.segment is not None:
             pos, quat, twist, done = self.segment.sample(dt)

@@ -30,7 +30,7 @@ from ihvs.drivers.base import (
 from ihvs.sim.config import SimArmConfig, SimCameraConfig, SimGripperConfig
 from ihvs.sim.world import SimWorld
 
-SETTLE_TOLERANCE_M = 0.0002  # a move is done when the TCP is this close to its target
+SETTLE_TOLERANCE_M = 0.00005  # a move is done when the TCP is this close to its target
 SETTLE_TIMEOUT_S = 0.5
 RELEASE_TIME_S = 0.05  # vent time of a passive release
 WORKSPACE_CHECK_STEPS = 10  # 50 Hz, as the real driver's monitor thread

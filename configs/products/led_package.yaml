@@ -28,10 +28,11 @@ motion:
   approach_mm: 30
   pick_gap_mm: 0.5            # pads stop this far above the product top; the cups seal across it
 # Crop regions per camera, keyed by serial and colour mode: [x, y, w, h] in pixels of the full
-# image. Hand: the previous product's free edge and the space next to it, not the wall or
-# neighbour beyond it, so every stage looks alike. In-hand: the held product's face.
+# image. Hand (from 'ihvs calibrate crop --auto'): a window on the previously placed product,
+# clear of the wall or older neighbour beyond it and of the held product at every start within
+# +-10 mm of the goal, so every stage looks alike. In-hand: the held product's face.
 crops:
   hand:
-    SIM-HAND-01@424x240: [176, 48, 96, 144]
+    SIM-HAND-01@424x240: [196, 72, 64, 96]
   inhand:
     SIM-INHAND-01@424x240: [40, 15, 344, 172]

@@ -18,7 +18,7 @@ import sys
 from ihvs.errors import IhvsError
 
 # The explicit list of commands, in the order ``ihvs --help`` shows them.
-COMMANDS = ("snapshot", "doctor")
+COMMANDS = ("snapshot", "calibrate", "doctor")
 
 
 def build_parser() -> argparse.ArgumentParser:
