@@ -6,6 +6,7 @@ than real time, and so that the loop's timing can be tested exactly.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Protocol
 
@@ -31,7 +32,13 @@ class WallClock:
 
 
 class Spinner:
-    """Drift-free fixed-rate schedule: each deadline is the previous one plus the period."""
+    """Drift-free fixed-rate schedule: deadlines lie on the grid ``start + k * period``.
+
+    ``wait()`` sleeps until the next deadline and returns the slip: how late the tick after it
+    starts, whether because the work overran the deadline (``missed`` is then True) or because
+    the sleep woke late. After an overrun the schedule keeps its phase and skips the deadlines
+    already past (counted in ``skipped``) rather than running a burst of late ticks to catch up.
+    """
 
     def __init__(self, clock: Clock, period_s: float):
         if period_s <= 0:
@@ -39,12 +46,21 @@ class Spinner:
         self.clock = clock
         self.period_s = period_s
         self.deadline = clock.now() + period_s
+        self.missed = False  # the last wait() found its deadline already past
+        self.skipped = 0  # deadlines skipped after overruns, in total
 
     def wait(self) -> float:
-        """Sleep until the next deadline; return the slip (how late we already were, >= 0)."""
+        """Sleep until the next deadline; return the slip (how late the next tick starts, >= 0)."""
         now = self.clock.now()
-        slip = max(0.0, now - self.deadline)
-        if slip == 0.0:
+        self.missed = now > self.deadline
+        if not self.missed:
             self.clock.sleep_until(self.deadline)
+            now = self.clock.now()
+        slip = max(0.0, now - self.deadline)
         self.deadline += self.period_s
+        if self.deadline <= now:
+            # Overran by more than a period: the next tick is the first grid point still ahead.
+            behind = math.floor((now - self.deadline) / self.period_s) + 1
+            self.deadline += behind * self.period_s
+            self.skipped += behind
         return slip

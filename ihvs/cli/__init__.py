@@ -18,7 +18,7 @@ import sys
 from ihvs.errors import IhvsError
 
 # The explicit list of commands, in the order ``ihvs --help`` shows them.
-COMMANDS = ("snapshot", "calibrate", "doctor")
+COMMANDS = ("snapshot", "collect", "train", "latent-map", "calibrate", "doctor", "pack", "eval", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
