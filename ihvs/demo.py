@@ -209,7 +209,7 @@ def run_demo(out: Path, plan: DemoPlan, cell_path: Path | None = None, jobs: int
     summary = {
         "plan": asdict(plan), "jobs": jobs, "threads_per_job": threads, "wall_s": wall_s,
         "cell": str(cell_path), "product_files": [str(p) for p in products],
-        "start_rule": f"{plan.start_rule}: " + ("p_0 = p_T + pitch along X" if plan.start_rule == "step" else "p_0 = p_T"),
+        "start_rule": f"{plan.start_rule}: " + ("p_0 = (x_T + pitch, y of the slot row)" if plan.start_rule == "step" else "p_0 = p_T"),
         "products": {
             name: {
                 "wall_s": r["wall_s"], "latent": r["reports"]["latent"],

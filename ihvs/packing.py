@@ -13,9 +13,12 @@ position the product was lowered from.
 
 The next start, p_0 of stage n + 1, follows ``start_rule``:
 
-- ``"step"`` (default): ``p_0 = p_T + pitch`` along X, the product's box layout. The next slot
-  lies one pitch (50-84 mm) from p_T, far outside the random walk the model was trained on,
-  so the literal rule would start every stage after the first outside the trained region;
+- ``"step"`` (default): one slot pitch along X from p_T, on the row's Y of the box layout:
+  ``p_0 = (x_T + pitch, y_slot)``. The next slot lies one pitch (50-84 mm) from p_T, far
+  outside the random walk the model was trained on, so the literal rule would start every
+  stage after the first outside the trained region. Y comes from the layout because y_T carries
+  the previous product's suction offset (up to +-10 mm), which the next product does not share;
+  from the layout the start lies within the suction range of the goal, as in training;
 - ``"literal"``: ``p_0 = p_T``, as Algorithm 1 writes it.
 
 The first stage starts above its slot's nominal centre (the product config's ``slot_xy``).
@@ -144,7 +147,7 @@ def next_start(rule: str, place_xy: np.ndarray, product: ProductConfig) -> np.nd
     """p_0 of the next stage from p_T of this one (see the module docstring)."""
     if rule == "literal":
         return np.array(place_xy, dtype=float)
-    return np.asarray(place_xy, dtype=float) + (product.pitch_m, 0.0)
+    return np.array([place_xy[0] + product.pitch_m, product.box.slot0_xy_m[1]], dtype=float)
 
 
 def pack_stage(

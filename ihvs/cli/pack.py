@@ -6,8 +6,9 @@
 Stage n picks the next product at the supply and places it into slot n; slot 0 holds the product
 a worker put there. On the simulated cell the scene is first prepared that way (one product in
 the box, the rest at the supply); on the real cell that is the operator's job. The next stage
-starts one slot pitch along X from where the last product was placed (``--start-rule step``) or
-exactly there (``--start-rule literal``, Algorithm 1's p_0 <- p_T). Any fault stops the arm; a
+starts one slot pitch along X from where the last product was placed, on the slot row's Y from
+the box layout (``--start-rule step``), or exactly there (``--start-rule literal``, Algorithm 1's
+p_0 <- p_T). Any fault stops the arm; a
 lost product or a servo that did not converge is never released.
 """
 

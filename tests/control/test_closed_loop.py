@@ -62,7 +62,7 @@ def test_two_stages_pack_with_the_step_rule_and_the_physics_accepts_them(
     results = pack_sequence(cell, led_config, estimator, sim_cell_config.control, PackSettings(stages=2),
                             on_stage=lambda r: starts.append(r.positioning.start_xy) or True)
     assert [r.slot for r in results] == [1, 2]
-    assert np.allclose(starts[1], results[0].positioning.final_xy + (led_config.pitch_m, 0.0))
+    assert np.allclose(starts[1], [results[0].positioning.final_xy[0] + led_config.pitch_m, led_config.box.slot0_xy_m[1]])
     for r in results:
         placement = world.placement(next(i for i in range(5) if np.linalg.norm(world.product_pose(i)[0][:2] - world.slot_xy(r.slot)) < 0.02), r.slot)
         assert max(abs(e) for e in placement.error_xy_mm) < led_config.box.clearance_mm / 2
@@ -73,8 +73,8 @@ def test_next_start_rules(product_path):
     from ihvs.config import load_product
 
     product = load_product(product_path("cable_package"))
-    p_t = np.array([-0.1, 0.305])
-    assert np.allclose(next_start("step", p_t, product), [-0.1 + 0.084, 0.305])
+    p_t = np.array([-0.1, 0.305])  # placed with the product hanging 5 mm off centre
+    assert np.allclose(next_start("step", p_t, product), [-0.1 + 0.084, product.box.slot0_xy_m[1]])
     assert np.allclose(next_start("literal", p_t, product), p_t)
 
 
