@@ -2,9 +2,9 @@
 
     python bench/deadline_slip.py --model out/demo/models/led_package_ihvs.safetensors [--ticks 120]
 
-The cell runs with ``sim.realtime: true`` and the loop on wall time: sleeping steps the physics
-up to the deadline and then waits for the wall clock, so rendering, physics and inference all
-cost real time, as the devices and the computer would on the real cell. Slip is how late each
+The cell runs with ``sim.realtime: true``: the sim clock then reports wall time and holds the
+physics back to it, so rendering, physics and inference all cost real time, as the devices and
+the computer would on the real cell. Slip is how late each
 tick started against its deadline (wall clock). Prints p50, p99 and max slip (target: p99 at
 most 5 ms), the missed deadlines, and the frame-to-command latency. The loop servos towards a
 goal it cannot reach exactly (tolerance 1 um), so every tick does its full work.
@@ -29,23 +29,6 @@ from ihvs.estimators import load_estimator  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 
 
-class PacedWallClock:
-    """Wall time for the loop; sleeping brings the simulated world up to the deadline first."""
-
-    def __init__(self, world):
-        self.world = world
-        self.offset = world.time - time.perf_counter()
-
-    def now(self) -> float:
-        return time.perf_counter() + self.offset
-
-    def sleep_until(self, t: float) -> None:
-        self.world.advance_to(t)
-        remaining = t - self.now()
-        if remaining > 0:
-            time.sleep(remaining)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", type=Path, required=True)
@@ -63,7 +46,6 @@ def main() -> None:
         start = cell.arm.tcp_pose()[:2] + (0.008, -0.006)
         cell.arm.move_l(pose(start, product.servo_z_m))
         goal = estimator.goal(camera_crop(product, "inhand", cell.cameras["inhand"]).apply(cell.cameras["inhand"].read().image))
-        cell.clock = PacedWallClock(cell.simulation)
         wall = time.perf_counter()
         result = servo(cell, product, estimator, goal.mean_m, control)
         wall = time.perf_counter() - wall

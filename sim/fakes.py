@@ -44,12 +44,16 @@ def shared_world(context) -> SimWorld:
 
 
 class SimClock:
-    """Simulated time: sleeping advances the physics."""
+    """Simulated time: sleeping advances the physics. In realtime mode the physics is held back
+    to the wall clock and ``now()`` is wall time, so that time spent computing shows up as slip,
+    as it would on the real cell."""
 
     def __init__(self, world: SimWorld):
         self.world = world
 
     def now(self) -> float:
+        if self.world.config.realtime:
+            return max(self.world.time, self.world.wall_time())
         return self.world.time
 
     def sleep_until(self, t: float) -> None:

@@ -122,11 +122,15 @@ class SimWorld:
             self._pace()
         return True
 
-    def _pace(self) -> None:
-        """Hold simulated time back to the wall clock (realtime mode, for timing benchmarks)."""
+    def wall_time(self) -> float:
+        """Realtime mode: the wall clock on the simulated time base (anchored at first use)."""
         if self._wall_start is None:
             self._wall_start, self._sim_start = time.perf_counter(), self.data.time
-        ahead = (self.data.time - self._sim_start) - (time.perf_counter() - self._wall_start)
+        return self._sim_start + (time.perf_counter() - self._wall_start)
+
+    def _pace(self) -> None:
+        """Hold simulated time back to the wall clock (realtime mode, for timing benchmarks)."""
+        ahead = self.data.time - self.wall_time()
         if ahead > 0:
             time.sleep(ahead)
 

@@ -117,3 +117,17 @@ def test_faults_from_the_cell_config(sim_cell_config, led_config, make_world):
     assert world.held_product() is not None
     world.advance_to(1.0)
     assert world.held_product() is None and world.faults.injections[0].kind == "vacuum_loss"
+
+
+def test_realtime_clock_runs_on_wall_time_and_shows_compute_as_time_passing(sim_cell_config, led_config, make_cell):
+    import time
+
+    realtime = sim_cell_config.model_copy(update={"sim": sim_cell_config.sim_world.model_copy(update={"realtime": True})})
+    cell = make_cell(realtime, led_config)
+    cell.connect()
+    t0, wall0 = cell.clock.now(), time.perf_counter()
+    cell.clock.sleep_until(t0 + 0.3)
+    assert time.perf_counter() - wall0 >= 0.29  # physics held back to the wall clock
+    t1 = cell.clock.now()
+    time.sleep(0.2)  # "computing": the clock moves on although no physics ran
+    assert cell.clock.now() - t1 >= 0.19 and cell.simulation.time <= t1 + 0.01
