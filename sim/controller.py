@@ -25,6 +25,7 @@ TRACKING_GAIN = 40.0  # 1/s, pulls the TCP onto its reference (tracking error de
 STOP_DECELERATION = 10.0  # m/s^2, ur_rtde's speedStop default
 IDLE_TRACK_EVERY = 5  # steps between tracking corrections while standing still
 FORCE_CHECK_EVERY = 4  # steps between force-limit checks (125 Hz)
+JACOBIAN_EVERY = 2  # steps between Jacobian refreshes; the DLS mapping itself runs every step
 
 
 class CartesianController:
@@ -49,6 +50,12 @@ class CartesianController:
         self._qd = np.zeros(6)
         self._inv_speed_limit = 1.0 / JOINT_SPEED_LIMIT
         self._scaled = np.zeros(6)
+        self._step_pos = np.zeros(3)
+        self._jac_age = JACOBIAN_EVERY  # refresh on the first tracking step
+        # Views into MjData's fixed buffers: valid for the data's lifetime, cheaper than indexing.
+        self._tcp_pos = data.site_xpos[index.tcp_site]
+        self._tcp_mat = data.site_xmat[index.tcp_site]
+        self._arm_ctrl = data.ctrl[:6]
         self._q_lo, self._q_hi = index.joint_range[:, 0].copy(), index.joint_range[:, 1].copy()
         if not np.array_equal(index.arm_actuators, np.arange(6)):
             raise ValueError("the arm's servos must be the model's first six actuators")
@@ -68,6 +75,7 @@ class CartesianController:
     # --- state -----------------------------------------------------------------------------
     def hold(self) -> None:
         """Adopt the current pose as reference and stand still (after a reset or a stop)."""
+        self._jac_age = JACOBIAN_EVERY
         self.ref_pos = self.data.site_xpos[self.index.tcp_site].copy()
         self.ref_quat = self._site_quat()
         self.q_ref = self.data.qpos[self.index.arm_qpos].copy()
@@ -76,6 +84,8 @@ class CartesianController:
         self.acceleration = STOP_DECELERATION
         self.segment: _Segment | None = None
         self._commanded = False  # a speed command, or the ramp down after one, is in progress
+        self._ramping = False  # the reference twist is still changing towards the command
+        self._rotating = False
         self.data.ctrl[self.index.arm_actuators] = self.q_ref
 
     def trip(self) -> None:
@@ -93,12 +103,14 @@ class CartesianController:
         self.target = np.asarray(twist, dtype=float).copy()
         self.acceleration = acceleration
         self._commanded = True
+        self._ramping = True
 
     def stop(self, deceleration: float = STOP_DECELERATION) -> None:
         self.segment = None
         self.target = np.zeros(6)
         self.acceleration = deceleration
         self._commanded = bool(np.any(self.velocity))
+        self._ramping = self._commanded
 
     def move(self, pose: np.ndarray, speed: float, acceleration: float) -> None:
         quat = np.zeros(4)
@@ -106,6 +118,7 @@ class CartesianController:
         self.segment = _Segment(self.ref_pos.copy(), self.ref_quat.copy(), np.asarray(pose[:3], float), quat, speed, acceleration)
         self.target = np.zeros(6)
         self.velocity = np.zeros(6)
+        self._commanded = self._ramping = self._rotating = False
 
     @property
     def moving(self) -> bool:
@@ -119,7 +132,7 @@ class CartesianController:
         if self._steps % FORCE_CHECK_EVERY == 0 and self.contact_force() > self.force_limit:
             self.trip()
             return
-        if not self.moving:
+        if self.segment is None and not self._commanded:
             # Standing still the servos hold q_ref; correcting the small sag under load every few
             # steps (with the same gain per second) keeps the TCP on its reference for less.
             self._idle_steps += 1
@@ -134,34 +147,36 @@ class CartesianController:
                 twist = np.zeros(6)
             self.velocity = twist
         else:
-            self._ramp(dt)
-            if not self.target.any() and not self.velocity.any():
-                self._commanded = False  # ramped down to standstill
-            self.ref_pos = self.ref_pos + self.velocity[:3] * dt
-            if np.any(self.velocity[3:]):
+            if self._ramping:
+                self._ramp(dt)
+            np.multiply(self.velocity[:3], dt, out=self._step_pos)
+            self.ref_pos += self._step_pos
+            if self._rotating:
                 self.ref_quat = _rotate_world(self.ref_quat, self.velocity[3:] * dt)
         self._track(dt)
 
     def _ramp(self, dt: float) -> None:
-        if np.array_equal(self.velocity, self.target):
-            return
         step = self.acceleration * dt
         for part in (slice(0, 3), slice(3, 6)):
             delta = self.target[part] - self.velocity[part]
             norm = np.linalg.norm(delta)
             self.velocity[part] = self.target[part] if norm <= step else self.velocity[part] + delta * (step / norm)
+        self._rotating = bool(self.velocity[3:].any())
+        if np.array_equal(self.velocity, self.target):
+            self._ramping = False
+            if not self.target.any():
+                self._commanded = False  # ramped down to standstill
 
     def _track(self, dt: float) -> None:
-        # Written with preallocated arrays and MuJoCo's small-matrix routines: this runs 500
-        # times per simulated second and Python/numpy call overhead dominates it.
+        # Written with preallocated arrays, cached views and MuJoCo's small-matrix routines: this
+        # runs 500 times per simulated second and Python/numpy call overhead dominates it.
         data, index = self.data, self.index
-        pos = data.site_xpos[index.tcp_site]
         err = self._err
-        np.subtract(self.ref_pos, pos, out=err[:3])
+        np.subtract(self.ref_pos, self._tcp_pos, out=err[:3])
         if err[0] * err[0] + err[1] * err[1] + err[2] * err[2] > self.deviation_limit**2:
             self.trip()
             return
-        mujoco.mju_mat2Quat(self._quat, data.site_xmat[index.tcp_site])
+        mujoco.mju_mat2Quat(self._quat, self._tcp_mat)
         mujoco.mju_negQuat(self._neg, self._quat)
         mujoco.mju_mulQuat(self._quat_err, self.ref_quat, self._neg)
         mujoco.mju_quat2Vel(self._err_rot, self._quat_err, 1.0)
@@ -169,14 +184,18 @@ class CartesianController:
         twist = self._twist
         np.multiply(err, TRACKING_GAIN, out=twist)
         twist += self.velocity
-        mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, index.tcp_site)
-        jac = self._jac
-        jac[:3] = self._jacp[:, :6]
-        jac[3:] = self._jacr[:, :6]
-        gram = self._gram
-        np.dot(jac, jac.T, out=gram)
-        gram.flat[::7] += DAMPING**2
-        mujoco.mju_cholFactor(gram, 0.0)
+        jac, gram = self._jac, self._gram
+        self._jac_age += 1
+        if self._jac_age >= JACOBIAN_EVERY or dt > self.model.opt.timestep:
+            # The arm moves ~20 um per step here: refreshing the Jacobian (and the factored
+            # damped Gram matrix) every other step changes the mapping by a few ppm.
+            self._jac_age = 0
+            mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, index.tcp_site)
+            jac[:3] = self._jacp[:, :6]
+            jac[3:] = self._jacr[:, :6]
+            np.dot(jac, jac.T, out=gram)
+            gram.flat[::7] += DAMPING**2
+            mujoco.mju_cholFactor(gram, 0.0)
         mujoco.mju_cholSolve(self._y, gram, twist)
         qd = self._qd
         np.dot(jac.T, self._y, out=qd)
@@ -187,9 +206,12 @@ class CartesianController:
         if ratio > 1.0:
             qd /= ratio
         q_ref = self.q_ref
-        q_ref += qd * dt
-        np.clip(q_ref, self._q_lo, self._q_hi, out=q_ref)
-        data.ctrl[:6] = q_ref + self._lead_s * qd
+        np.multiply(qd, dt, out=scaled)
+        q_ref += scaled
+        np.minimum(q_ref, self._q_hi, out=q_ref)
+        np.maximum(q_ref, self._q_lo, out=q_ref)
+        np.multiply(qd, self._lead_s, out=self._arm_ctrl)
+        self._arm_ctrl += q_ref
 
     def set_held_geom(self, geom: int | None) -> None:
         """A held product becomes part of the tool for the force limit."""
@@ -221,7 +243,7 @@ class CartesianController:
         self.velocity = np.zeros(6)
         self.target = np.zeros(6)
         self.segment = None
-        self._commanded = False
+        self._commanded = self._ramping = self._rotating = False
 
     def _site_quat(self) -> np.ndarray:
         mujoco.mju_mat2Quat(self._quat, self.data.site_xmat[self.index.tcp_site])

@@ -97,18 +97,23 @@ class FaultInjector:
         self.injections: list[Injection] = []
         self.arm(0.0)
 
+    @property
+    def faults(self) -> list[Fault]:
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults) -> None:
+        self._faults = list(faults)
+        self.active = bool(self._faults)  # read at every physics step: a plain attribute
+
     def arm(self, now: float, faults: list[Fault] | None = None) -> None:
         """Start counting again from ``now``; optionally replace the plan."""
         if faults is not None:
-            self.faults = list(faults)
+            self.faults = faults
         self._start = now
         self._reads = {"hand": 0, "inhand": 0}
         self._commands = 0
         self._fired: set[int] = set()
-
-    @property
-    def active(self) -> bool:
-        return bool(self.faults)
 
     def _due(self, i: int, fault: Fault, now: float) -> bool:
         if i in self._fired:

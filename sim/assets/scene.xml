@@ -7,8 +7,9 @@
 
   <visual>
     <!-- No shadows, no multisampling: about 100x faster on the CPU renderer, and the
-         cameras' images do not need them. -->
-    <quality shadowsize="0" offsamples="0"/>
+         cameras' images do not need them. Coarser tessellation of round geoms and flat box
+         faces (directional light only) save another ~15 % of render time. -->
+    <quality shadowsize="0" offsamples="0" numslices="16" numstacks="8" numquads="1"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
     <global offwidth="1280" offheight="720"/>
   </visual>
