@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 
 import cv2
@@ -90,7 +91,8 @@ def test_check_reports_scale_and_rotation(sim_cell_path, product_path, capsys):
     printed = capsys.readouterr().out
     assert code == 0
     assert "scale at the working distance: 1.59" in printed and "mm/px (from robot X and Y)" in printed
-    assert "rotation about the viewing axis: +0.0" in printed and "needed for led_package (+-5 mm of play)" in printed
+    # an aligned camera measures a rotation of a few thousandths of a degree, of either sign
+    assert re.search(r"rotation about the viewing axis: [+-]0\.0\d deg", printed) and "needed for led_package (+-5 mm of play)" in printed
     assert "warning" not in printed
 
 
