@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import enum
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from ihvs.drivers.errors import (  # noqa: F401  (re-exported: the errors belong
     FrameTimeoutError,
     GripError,
     GripperFaultError,
+    LateFrameError,
     LimitError,
     NotConnectedError,
     ObjectLostError,
@@ -118,14 +120,32 @@ class Arm(Device):
         if self._connected:
             self._stop()
 
-    def move_l(self, pose, speed: float | None = None, acceleration: float | None = None) -> None:
-        """Blocking straight-line move to ``pose``; refuses a target outside the workspace."""
+    def move_l(
+        self, pose, speed: float | None = None, acceleration: float | None = None, watch: Callable[[], None] | None = None,
+    ) -> None:
+        """Blocking straight-line move to ``pose``; refuses a target outside the workspace.
+
+        ``watch`` (e.g. the gripper's ``require_object`` while a product hangs on the pads) runs
+        while the move goes on, as often as the driver polls the move, and once at the end; if
+        it raises, the move is stopped and the error propagates."""
         self._require_connected()
         target = np.asarray(pose, dtype=float)
         require_in_workspace(target, self.limits, self.name)
         speed = min(speed or self.limits.move_speed, self.limits.move_speed)
         acceleration = min(acceleration or self.limits.move_acceleration, self.limits.move_acceleration)
-        self._move_l(target, speed, acceleration)
+        self._move_watch = watch
+        try:
+            self._move_l(target, speed, acceleration)
+        finally:
+            self._move_watch = None
+        if watch is not None:
+            watch()
+
+    def _poll_move_watch(self) -> None:
+        """Drivers call this from their move's wait loop; it runs the caller's watch, if any."""
+        watch = getattr(self, "_move_watch", None)
+        if watch is not None:
+            watch()
 
     @abc.abstractmethod
     def _tcp_pose(self) -> np.ndarray: ...

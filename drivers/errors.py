@@ -39,6 +39,10 @@ class StaleFrameError(DeviceError):
     """The camera delivered a frame that is not newer than the last one read."""
 
 
+class LateFrameError(StaleFrameError):
+    """The camera delivered a frame that arrived too long after it was taken (a congested bus)."""
+
+
 class FrameTimeoutError(DeviceError):
     """No frame arrived within the timeout."""
 

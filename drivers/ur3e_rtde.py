@@ -51,6 +51,9 @@ SAFETY_MODES = {
 }
 ROBOT_MODE_RUNNING = 7
 _MOVE_POLL_S = 0.01
+# The caller's watch during a move (a gripper status read over Modbus, say) runs at 20 Hz: well
+# inside a control period, and light on the RS-485 link.
+_MOVE_WATCH_S = 0.05
 _MOVE_MARGIN_S = 2.0
 _POSE_REACHED_M = 0.001
 
@@ -400,8 +403,12 @@ class UR3eRTDEArm(Arm):
         budget = 1.5 * (distance / speed + 2.0 * speed / acceleration) + _MOVE_MARGIN_S
         deadline = time.monotonic() + budget
         try:
+            next_watch = time.monotonic() + _MOVE_WATCH_S
             while True:
                 time.sleep(_MOVE_POLL_S)  # outside the lock: the monitor kicks meanwhile
+                if time.monotonic() >= next_watch:
+                    next_watch += _MOVE_WATCH_S
+                    self._poll_move_watch()  # e.g. the held product; raising stops the move below
                 with self._lock:
                     self._raise_if_faulted()
                     status = control.getAsyncOperationProgressEx()

@@ -10,7 +10,6 @@ on every exit path (return, exception, Ctrl-C).
 from __future__ import annotations
 
 import logging
-
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -38,6 +37,16 @@ class BuildContext:
         return self.resources[key]
 
 
+@dataclass(frozen=True)
+class Incident:
+    """A fault the cell recovered from by a retry (the arm was stopped first), for logs and reports."""
+
+    time_s: float  # the cell's clock
+    error: str  # the error's type name
+    message: str
+    action: str  # what was done about it
+
+
 class Cell:
     def __init__(self, arm: Arm, gripper: VacuumGripper, cameras: dict[str, Camera], clock: Clock, context: BuildContext):
         self.arm = arm
@@ -47,6 +56,12 @@ class Cell:
         self.config = context.cell
         self.product = context.product
         self._context = context
+        self.incidents: list[Incident] = []
+
+    def note(self, error: BaseException, action: str) -> None:
+        """Record (and log) a fault that a retry is about to handle."""
+        self.incidents.append(Incident(self.clock.now(), type(error).__name__, str(error), action))
+        log.warning("%s: %s; %s", type(error).__name__, error, action)
 
     @property
     def devices(self) -> list:

@@ -30,6 +30,18 @@ TOOL_DOWN_RV = (math.pi, 0.0, 0.0)
 RGB = tuple[int, int, int]
 
 
+class RetryPolicy(StrictModel):
+    """Retries, only where one is safe. There is none after a protective stop, a lost connection
+    or a product lost away from the supply: the arm stays stopped and the operator decides."""
+
+    # After a stale or late frame: the arm is stopped, the frame read again, and the loop goes on
+    # only if the new one is fresh and on time. A camera that stays frozen or late still aborts.
+    frame_rereads: int = Field(1, ge=0, le=3)
+    # After a failed grip or a product dropped while lifting it at the supply: it lies there
+    # still, so the arm goes back above it and grips again.
+    supply_regrips: int = Field(1, ge=0, le=3)
+
+
 class ControlConfig(StrictModel):
     """The latent P-control loop."""
 
@@ -41,6 +53,16 @@ class ControlConfig(StrictModel):
     max_ticks: int = Field(40, ge=1, le=1000)
     max_missed_deadlines: int = Field(3, ge=1, le=100)
     frame_timeout_s: float = Field(0.5, gt=0, le=5)
+    # A frame that reached us this much later after its capture than the camera's best so far is
+    # refused as late: the arm would act on where it was, not where it is.
+    max_frame_delay_s: float = Field(0.1, gt=0, le=1.0)
+    # Between ticks and during moves with a product in the hand, the gripper is checked this
+    # often, so that a product lost mid-servo stops the arm well inside one control period.
+    watch_hz: float = Field(10.0, ge=1.0, le=100.0)
+    # An estimated displacement (goal - x) longer than this is not believed: no trained model
+    # sees that far; the loop stops instead of driving there.
+    max_displacement_mm: float = Field(100.0, gt=0, le=300)
+    retry: RetryPolicy = RetryPolicy()
 
     @model_validator(mode="after")
     def _stable(self) -> "ControlConfig":
@@ -49,6 +71,8 @@ class ControlConfig(StrictModel):
                 f"gain_per_s {self.gain_per_s} at rate_hz {self.rate_hz} overshoots without bound "
                 "(gain/rate must stay below 2; below 1 it does not overshoot)"
             )
+        if self.watch_hz < self.rate_hz:
+            raise ValueError(f"watch_hz {self.watch_hz} is below rate_hz {self.rate_hz}: the gripper must be checked at least once a tick")
         return self
 
 
@@ -240,8 +264,24 @@ def load_product(path: str | Path) -> ProductConfig:
     return load_model(Path(path), ProductConfig, TYPE_NAMES)
 
 
-def check_cell_product(cell: CellConfig, product: ProductConfig, cell_path="cell", product_path="product") -> None:
-    """Refuse a pair where the arm could not reach the box or the supply inside its workspace."""
+def check_cell_product(
+    cell: CellConfig, product: ProductConfig, cell_path="cell", product_path="product", require_crops: bool = False,
+) -> None:
+    """Refuse a pair where the arm could not reach the box or the supply inside its workspace, or
+    whose servo speed exceeds the arm's limit; with ``require_crops`` (packing, evaluation), also
+    one without a crop that fits each configured camera's serial and colour mode."""
+    if cell.control.max_speed_m_s > cell.arm.limits.max_speed_m_s:
+        raise ConfigError(
+            f"{cell_path}: control.max_speed_m_s {cell.control.max_speed_m_s} exceeds arm.limits.max_speed_m_s "
+            f"{cell.arm.limits.max_speed_m_s}: the arm would clip every servo command; lower the servo speed"
+        )
+    if require_crops:
+        for role in CAMERA_ROLES:
+            camera = getattr(cell.cameras, role)
+            crop = product.crop_for(role, camera.serial, camera.width, camera.height, source=str(product_path))
+            problems = crop.problems(camera.width, camera.height)
+            if problems:
+                raise ConfigError(f"{product_path}: the {role} crop does not fit {cell_path}'s {role} camera: " + "; ".join(problems))
     workspace = cell.arm.limits.workspace
     points = {
         "the supply pick pose": (*product.supply.xy_m, product.supply_pick_z_m),

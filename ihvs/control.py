@@ -14,17 +14,26 @@ below the tolerance for ``converge_ticks`` ticks, or after ``max_ticks``. A run 
 convergence, the tick limit, any exception (a stale or missing frame, a lost product, a device
 fault) and Ctrl-C. The loop never releases the product and never reads simulator ground truth.
 
+Between ticks the gripper is checked ``control.watch_hz`` times a second, so a product lost
+mid-servo stops the arm within a fraction of a period. A frame must be newer than the last one
+and must not arrive late (``control.max_frame_delay_s`` beyond the camera's usual latency); after
+one such frame the arm is stopped and the frame read again (``control.retry.frame_rereads``), and
+the loop goes on only if the new one is good. Estimates must be finite and plausible: a
+displacement longer than ``control.max_displacement_mm``, or outside the estimator's trust region
+(what its training data covered), stops the arm instead of driving it there.
+
 ``move_by_estimate`` is the one-look, one-move alternative the CFIL baseline uses, with the same
-checks (fresh frames, the product held, the arm stopped on every exit).
+checks (fresh frames, the product held, plausible estimates, the arm stopped on every exit).
 """
 
 from __future__ import annotations
 
 import json
 import time
+import weakref
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -32,10 +41,14 @@ from ihvs.cell import Cell
 from ihvs.clock import Spinner
 from ihvs.config import ControlConfig, ProductConfig
 from ihvs.crop import Crop
-from ihvs.drivers.base import Camera, Frame, StaleFrameError
+from ihvs.drivers.base import Camera, Frame, LateFrameError, StaleFrameError
 from ihvs.errors import ControlError
 
 SETTLE_S = 0.2  # after a straight move, before a frame counts (vibration, exposure)
+# How fast the "usual latency" of a camera may creep up: 100 ppm, far above a crystal's drift
+# between the camera's clock and ours, far below any real congestion.
+LATENCY_DRIFT = 1e-4
+REREAD_PAUSE_S = 0.1  # after a bad frame, between the stop and the next read: the arm comes to rest
 
 
 @dataclass(frozen=True)
@@ -50,8 +63,28 @@ class Goal:
     correction_m: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
+@dataclass(frozen=True)
+class TrustRegion:
+    """Where an estimator's outputs can be believed: per axis, the largest |x| and |x_g| its
+    training data covered, with a margin. Beyond it the model extrapolates."""
+
+    position_m: np.ndarray
+    goal_m: np.ndarray
+
+    def problems(self, x=None, goal=None) -> list[str]:
+        found = []
+        for name, value, bound in (("position", x, self.position_m), ("goal", goal, self.goal_m)):
+            if value is not None and np.any(np.abs(value) > bound):
+                found.append(
+                    f"the {name} {np.round(np.asarray(value) * 1000, 1).tolist()} mm lies outside the region the model "
+                    f"was trained on (+-{np.round(bound * 1000, 1).tolist()} mm)"
+                )
+        return found
+
+
 class Estimator(Protocol):
-    """What the loop needs from a model: positions in metres, in the robot's X and Y axes."""
+    """What the loop needs from a model: positions in metres, in the robot's X and Y axes. An
+    estimator may also carry ``trust_region`` (a ``TrustRegion``) and ``guard`` (``ihvs.guard``)."""
 
     method: str
 
@@ -123,16 +156,105 @@ def _finite(values, what: str, method: str) -> np.ndarray:
     return array
 
 
-def read_goal(cell: Cell, product: ProductConfig, estimator: Estimator, control: ControlConfig) -> Goal:
-    """Read ``I_z`` from the in-hand camera and estimate the goal (Algorithm 1, lines 3-5)."""
-    camera = cell.cameras["inhand"]
-    frame = camera.read(control.frame_timeout_s)
-    goal = estimator.goal(_model_input(camera_crop(product, "inhand", camera), frame, camera))
-    return Goal(
-        _finite(goal.mean_m, "a goal", estimator.method),
-        np.asarray(goal.std_m, dtype=float),
-        _finite(goal.correction_m, "a correction", estimator.method),
-    )
+def _std(values, what: str, method: str) -> np.ndarray:
+    array = np.asarray(values, dtype=float).reshape(-1)
+    if not np.all(np.isfinite(array)) or np.any(array < 0):
+        raise ControlError(f"the {method} model returned the std of {what} {values!r}; expected finite numbers >= 0: the arm is stopped")
+    return array
+
+
+def check_plausible(estimator: Estimator, control: ControlConfig, x=None, goal=None) -> None:
+    """``ControlError`` unless the estimates lie where a model can be believed: the displacement
+    within ``control.max_displacement_mm``, both inside the estimator's trust region."""
+    problems = []
+    if x is not None and goal is not None:
+        distance_mm = float(np.linalg.norm(np.asarray(goal) - np.asarray(x)) * 1000.0)
+        if distance_mm > control.max_displacement_mm:
+            problems.append(f"the goal is {distance_mm:.0f} mm away, more than the {control.max_displacement_mm:g} mm any model is trusted with")
+    region = getattr(estimator, "trust_region", None)
+    if region is not None:
+        problems += region.problems(x, goal)
+    if problems:
+        raise ControlError(f"the {estimator.method} model's estimate is implausible: " + "; ".join(problems) + ": the arm is stopped, nothing moved on it")
+
+
+class _Latency:
+    """How much later than usual frames of one camera reach us: the offset between our clock
+    and the frame's stamp, minus the smallest offset seen so far (which absorbs the offset
+    between the camera's clock and ours; it creeps up by LATENCY_DRIFT to follow clock drift)."""
+
+    def __init__(self):
+        self.baseline: float | None = None
+        self.seen_at = 0.0
+        self.last_number: int | None = None
+
+    def excess(self, received: float, frame: Frame) -> float:
+        offset = received - frame.timestamp_s
+        renumbered = self.last_number is not None and frame.frame_number < self.last_number  # a reopened camera
+        if self.baseline is None or renumbered:
+            self.baseline = offset
+        else:
+            self.baseline = min(self.baseline + LATENCY_DRIFT * max(received - self.seen_at, 0.0), offset)
+        self.seen_at, self.last_number = received, frame.frame_number
+        return offset - self.baseline
+
+
+_LATENCIES: "weakref.WeakKeyDictionary[Camera, _Latency]" = weakref.WeakKeyDictionary()
+
+
+def read_frame(cell: Cell, camera: Camera, control: ControlConfig, last_stamp: float | None = None, timeout_s: float | None = None) -> Frame:
+    """A frame newer than ``last_stamp`` that did not arrive late, waiting up to ``timeout_s``
+    (default ``control.frame_timeout_s``). After a stale or late one the arm is stopped and the
+    frame read again, up to ``control.retry.frame_rereads`` times; then the ``StaleFrameError``
+    (or ``LateFrameError``) propagates."""
+    latency = _LATENCIES.setdefault(camera, _Latency())
+    for attempt in range(control.retry.frame_rereads + 1):
+        try:
+            frame = camera.read(control.frame_timeout_s if timeout_s is None else timeout_s)
+            if last_stamp is not None and frame.timestamp_s <= last_stamp:
+                raise StaleFrameError(
+                    f"{camera.name} frame {frame.frame_number} is stamped {frame.timestamp_s:.3f} s, not after the "
+                    f"previous one ({last_stamp:.3f} s): the stream is frozen or replaying; the arm is stopped",
+                    camera.name,
+                )
+            late = latency.excess(cell.clock.now(), frame)
+            if late > control.max_frame_delay_s:
+                raise LateFrameError(
+                    f"{camera.name} frame {frame.frame_number} arrived {late * 1000:.0f} ms later than the camera's usual "
+                    f"latency (limit {control.max_frame_delay_s * 1000:.0f} ms): it shows where the arm was, not where it "
+                    "is; the arm is stopped. Check the USB link (bandwidth, hub, cable)",
+                    camera.name,
+                )
+            return frame
+        except StaleFrameError as exc:
+            if attempt == control.retry.frame_rereads:
+                raise
+            cell.arm.stop()  # nothing acts on old news while we look again
+            cell.note(exc, f"the arm was stopped and {camera.name} read again (retry {attempt + 1} of {control.retry.frame_rereads})")
+            # The arm comes to rest (and stops ringing) before the next frame is taken.
+            cell.clock.sleep_until(cell.clock.now() + max(REREAD_PAUSE_S, 1.0 / camera.color_mode.fps))
+    raise AssertionError("unreachable")  # the loop returns or raises
+
+
+def model_input(cell: Cell, product: ProductConfig, role: str, control: ControlConfig) -> np.ndarray:
+    """A fresh, on-time frame of camera ``role``, cropped to the 64 x 64 model input."""
+    camera = cell.cameras[role]
+    return _model_input(camera_crop(product, role, camera), read_frame(cell, camera, control), camera)
+
+
+def read_goal(
+    cell: Cell, product: ProductConfig, estimator: Estimator, control: ControlConfig,
+    inspect: Callable[[np.ndarray], None] | None = None,
+) -> Goal:
+    """Read ``I_z`` from the in-hand camera and estimate the goal (Algorithm 1, lines 3-5).
+    ``inspect`` sees the 64 x 64 in-hand input first and may refuse it by raising (the guard)."""
+    image = model_input(cell, product, "inhand", control)
+    if inspect is not None:
+        inspect(image)
+    goal = estimator.goal(image)
+    mean = _finite(goal.mean_m, "a goal", estimator.method)
+    check_plausible(estimator, control, goal=mean)
+    return Goal(mean, _std(goal.std_m, "the goal", estimator.method), _finite(goal.correction_m, "a correction", estimator.method))
 
 
 def clip_xy(velocity_xy: np.ndarray, max_speed_m_s: float) -> np.ndarray:
@@ -140,25 +262,32 @@ def clip_xy(velocity_xy: np.ndarray, max_speed_m_s: float) -> np.ndarray:
     return np.clip(velocity_xy, -max_speed_m_s, max_speed_m_s)
 
 
-def _observe(camera: Camera, crop: Crop, estimator: Estimator, control: ControlConfig, last_stamp: float | None):
-    """Read a hand frame newer than ``last_stamp`` and estimate ``x_t``; returns the frame, when it
-    was received (perf_counter), and the estimate."""
-    frame = camera.read(control.frame_timeout_s)
+def _observe(cell: Cell, crop: Crop, estimator: Estimator, control: ControlConfig, last_stamp: float | None, moving: bool = False):
+    """Read a good hand frame newer than ``last_stamp`` (``read_frame``) and estimate ``x_t``;
+    returns the frame, when it was received (perf_counter), and the estimate. While the arm
+    moves (``moving``) a read waits at most half a period: the last command holds meanwhile,
+    and a camera that stopped answering must not let it run on for more than a period."""
+    camera = cell.cameras["hand"]
+    timeout = min(control.frame_timeout_s, 0.5 / control.rate_hz) if moving else None
+    frame = read_frame(cell, camera, control, last_stamp, timeout)
     received = time.perf_counter()
-    if last_stamp is not None and frame.timestamp_s <= last_stamp:
-        raise StaleFrameError(
-            f"{camera.name} frame {frame.frame_number} is stamped {frame.timestamp_s:.3f} s, not after the "
-            f"previous one ({last_stamp:.3f} s): the stream is frozen or replaying; the arm is stopped",
-            camera.name,
-        )
     x, x_std = estimator.hand_position(_model_input(crop, frame, camera))
-    return frame, received, _finite(x, "a position", estimator.method), np.asarray(x_std, dtype=float).reshape(-1)
+    return frame, received, _finite(x, "a position", estimator.method), _std(x_std, "the position", estimator.method)
+
+
+def _wait_watching(spinner: Spinner, clock, check: Callable[[], None], every_s: float) -> float:
+    """``spinner.wait()``, running ``check`` every ``every_s`` until the deadline is near."""
+    while spinner.deadline - clock.now() > every_s:
+        clock.sleep_until(clock.now() + every_s)
+        check()
+    return spinner.wait()
 
 
 def servo(cell: Cell, product: ProductConfig, estimator: Estimator, goal_m, control: ControlConfig) -> ServoResult:
     """Servo the TCP in X/Y until the estimate says it is at ``goal_m``; see the module docstring."""
     arm, gripper, camera, clock = cell.arm, cell.gripper, cell.cameras["hand"], cell.clock
     goal = _finite(goal_m, "a goal", estimator.method)
+    check_plausible(estimator, control, goal=goal)
     crop = camera_crop(product, "hand", camera)
     gain, tolerance_m = control.gain_per_s, control.tolerance_mm / 1000.0
     log: list[TickRecord] = []
@@ -169,7 +298,7 @@ def servo(cell: Cell, product: ProductConfig, estimator: Estimator, goal_m, cont
     spinner = Spinner(clock, 1.0 / control.rate_hz)
     try:
         for tick in range(control.max_ticks):
-            slip = spinner.wait() if tick else 0.0
+            slip = _wait_watching(spinner, clock, gripper.require_object, 1.0 / control.watch_hz) if tick else 0.0
             missed = spinner.missed if tick else False
             missed_run = missed_run + 1 if missed else 0
             if missed_run >= control.max_missed_deadlines:
@@ -179,8 +308,9 @@ def servo(cell: Cell, product: ProductConfig, estimator: Estimator, goal_m, cont
                 )
             tick_clock = clock.now()
             gripper.require_object()
-            frame, received, x, x_std = _observe(camera, crop, estimator, control, last_stamp)
+            frame, received, x, x_std = _observe(cell, crop, estimator, control, last_stamp, moving=tick > 0)
             last_stamp = frame.timestamp_s
+            check_plausible(estimator, control, x, goal)
             error = goal - x
             within = within + 1 if float(np.linalg.norm(error)) < tolerance_m else 0
             record = dict(
@@ -216,13 +346,14 @@ def move_by_estimate(cell: Cell, product: ProductConfig, estimator: Estimator, g
     log: list[TickRecord] = []
     try:
         gripper.require_object()
-        frame, received, x, x_std = _observe(camera, crop, estimator, control, None)
+        frame, received, x, x_std = _observe(cell, crop, estimator, control, None)
+        check_plausible(estimator, control, x, goal)  # one move acts on one estimate: never on a wild one
         error = goal - x
         tcp = arm.tcp_pose()
         target = tcp.copy()
         target[:2] += error
         latency = time.perf_counter() - received  # the command goes out here; the move then blocks
-        arm.move_l(target)
+        arm.move_l(target, watch=gripper.require_object)
         clock.sleep_until(clock.now() + SETTLE_S)
         log.append(TickRecord(
             tick=0, clock_s=started, slip_s=0.0, missed=False, frame_number=int(frame.frame_number), x_m=x.tolist(),
@@ -230,7 +361,7 @@ def move_by_estimate(cell: Cell, product: ProductConfig, estimator: Estimator, g
             sent=[float(error[0]), float(error[1]), 0.0, 0.0, 0.0, 0.0], clipped_by=[], latency_s=latency,
         ))
         gripper.require_object()
-        frame, received, x, x_std = _observe(camera, crop, estimator, control, frame.timestamp_s)
+        frame, received, x, x_std = _observe(cell, crop, estimator, control, frame.timestamp_s)
         residual = goal - x
         log.append(TickRecord(
             tick=1, clock_s=clock.now(), slip_s=0.0, missed=False, frame_number=int(frame.frame_number), x_m=x.tolist(),

@@ -222,9 +222,10 @@ class DatasetWriter:
     same settings (only the number of episodes may grow).
     """
 
-    # Keys of ``meta`` that may differ on --resume: the target count, and the crops (the images
-    # are stored in full, so a crop recalibrated mid-collection changes nothing collected).
-    MUTABLE = ("episodes", "uid", "crops", "product.crops")
+    # Keys of ``meta`` that may differ on --resume: the target count, the crops (the images are
+    # stored in full, so a crop recalibrated mid-collection changes nothing collected), and the
+    # control loop's settings (collection runs on its own settings, stored under "collect").
+    MUTABLE = ("episodes", "uid", "crops", "product.crops", "cell.control")
 
     def __init__(self, root: Path, meta: dict, resume: bool = False):
         self.root = Path(root)

@@ -27,3 +27,15 @@ class CalibrationError(IhvsError):
 
 class ControlError(IhvsError):
     """The control loop stopped the arm on purpose (overruns, divergence, guard refusal)."""
+
+
+class GuardError(ControlError):
+    """The out-of-distribution guard refused to go on: the images do not look like the training
+    data (an unfamiliar product, a bad grip, a scene the model never saw). ``view`` says which
+    camera ("inhand" or "hand"), ``signals`` what it measured, ``exceeded`` which were too high."""
+
+    def __init__(self, message: str, view: str = "", signals: dict | None = None, exceeded: list[str] | None = None):
+        super().__init__(message)
+        self.view = view
+        self.signals = signals or {}
+        self.exceeded = exceeded or []

@@ -20,12 +20,21 @@ from ihvs.errors import CheckpointError
 
 class IhvsEstimator:
     """ihVS-NVAE: ``x_t`` from q(x | I_t), the goal from p(x_g | z) at the mean of q(z | I_z).
-    The goal already holds how the product hangs, so there is no final correction."""
+    The goal already holds how the product hangs, so there is no final correction. With a guard
+    calibration in the model file it carries the OOD ``guard`` and the estimates' ``trust_region``."""
 
     method = "ihvs"
 
     def __init__(self, model):
         self.model = model
+        calibration = model.guard_calibration
+        self.guard = None
+        self.trust_region = None
+        if calibration is not None:
+            from ihvs.guard import Guard
+
+            self.guard = Guard(model, calibration)
+            self.trust_region = calibration.trust_region
 
     def hand_position(self, image64: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.model.encode_hand(image64)

@@ -16,6 +16,14 @@
   failure; the success rate after stage k is the share of sequences whose first k stages all
   succeeded.
 
+- Faults (``faults``, or the cell config's ``sim.faults``): each fault of the plan gets its own
+  positioning trials and sequences, armed anew before each trial's ``position`` and at the start
+  of each stage (before the pick), and disarmed after; ``ihvs.fault_report`` says per fault what
+  was injected, detected, whether the arm stood still within one control period, and what
+  happened to the products.
+- Guard (``guard_trials``): single packing stages in normal and abnormal scenes
+  (``ihvs.guard_report``): the OOD guard's false refusals and catches.
+
 Evaluation may read the simulator's ground truth; the loop it evaluates never does. The same
 seed gives the same trials, offsets and starts.
 """
@@ -37,7 +45,7 @@ from ihvs.packing import START_RULES, PackSettings, StageResult, pack_sequence, 
 
 SETTLE_S = 0.5  # after the lift, before physics judges a placement: the product comes to rest
 ON_FLOOR_MM = 1.0  # a product's bottom this close to the floor rests on it
-UPRIGHT_DEG = 2.0  # tilted more: it rests on an edge (a wall, a neighbour)
+UPRIGHT_DEG = 2.0  # tilted more: it rests on an edge (a wall, a neighbour); turned more: it blocks the next slot
 
 
 @dataclass(frozen=True)
@@ -49,13 +57,17 @@ class EvalSettings:
     start_radius_mm: float | None = None  # None: the walk bound of the model's training data
     start_rule: str = "step"
     tick_log: Path | None = None  # one JSON line per control tick, when given
-    # Sim faults (``ihvs.sim.faults`` spec string), armed anew before each trial's servo and at
-    # the start of each sequence: does every failure stop the arm and keep the product?
+    # Sim faults (``ihvs.sim.faults`` spec string), each run in its own trials, armed anew before
+    # each trial's positioning and at the start of each stage: does every failure stop the arm
+    # and keep the product?
     faults: str | None = None
+    guard_trials: int = 0  # per guard scenario (ihvs.guard_report)
+    guard_yaw_deg: tuple[float, ...] = (10.0,)
+    guard_box_mm: float = 20.0
 
     def check(self) -> None:
-        if self.trials < 0 or self.sequences < 0 or (self.trials == 0 and self.sequences == 0):
-            raise ConfigError("evaluation needs --trials or --sequences above 0 (and neither below 0)")
+        if self.trials < 0 or self.sequences < 0 or self.guard_trials < 0 or (self.trials == 0 and self.sequences == 0 and self.guard_trials == 0):
+            raise ConfigError("evaluation needs --trials, --sequences or --guard-trials above 0 (and none below 0)")
         if self.start_rule not in START_RULES:
             raise ConfigError(f"start rule {self.start_rule!r} is not one of {', '.join(START_RULES)}")
         if self.faults:
@@ -89,27 +101,53 @@ def _percentiles_ms(values) -> dict:
     return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)), "max": float(values.max()), "n": int(values.size)}
 
 
+def fault_plans(settings: EvalSettings, cell_config: CellConfig) -> list:
+    """The faults to run, each in its own trials: ``settings.faults``, else the cell config's."""
+    from ihvs.sim.faults import parse_faults
+
+    return parse_faults(settings.faults) if settings.faults else list(cell_config.sim_world.faults)
+
+
 class _Run:
-    """State shared by the parts of one evaluation: cell, estimator, logs, timings."""
+    """State shared by the parts of one evaluation: cell, estimator, logs, timings, the fault
+    plan in force (one fault, or None) and the fault records of the trials."""
 
     def __init__(self, cell, product: ProductConfig, estimator, settings: EvalSettings, radius_mm: float):
         self.cell, self.world, self.product = cell, cell.simulation, product
         self.estimator, self.settings, self.radius_m = estimator, settings, radius_mm / 1000.0
         self.control = cell.config.control
         self.latencies, self.slips, self.ticks, self.stage_seconds = [], [], [], []
-        from ihvs.sim.faults import parse_faults
+        self.plan = None
+        self.records: list[dict] = []
+        self.watch = None
+        self.world.faults.arm(self.world.time, [])  # faults act only inside the trials armed for them
 
-        self.faults = parse_faults(settings.faults) if settings.faults else None
+    def begin(self):
+        """Arm the plan in force now and mark where this trial's logs start."""
+        from ihvs.fault_report import StopWatch, begin
 
-    def arm_faults(self) -> int:
-        """Arm the fault plan now; returns how many injections were recorded before."""
-        if self.faults is None:
-            return 0
-        self.world.faults.arm(self.world.time, self.faults)
-        return len(self.world.faults.injections)
+        if self.plan is None:
+            return None
+        if self.watch is None:
+            self.watch = StopWatch(self.world)
+        self.world.faults.arm(self.world.time, [self.plan])
+        return begin(self.world, self.cell, self.watch)
 
-    def injected_since(self, count: int) -> list[str]:
-        return [f"{i.kind}:{i.target}@{i.time_s:.2f}s" for i in self.world.faults.injections[count:]] if self.faults else []
+    def close(self, mark, error, placed_ok, ok) -> dict | None:
+        """The fault record of the trial that started at ``mark``; disarms the plan."""
+        from ihvs.fault_report import record
+
+        if mark is None:
+            return None
+        period = 1.0 / self.control.rate_hz
+        self.world.advance_to(self.world.time + period)  # what the arm did after the trial ended counts too
+        entry = record(self.world, self.cell, self.watch, mark, self.plan.spec, period, error, placed_ok, ok)
+        self.world.faults.arm(self.world.time, [])
+        self.records.append(entry)
+        return entry
+
+    def injected_since(self, mark) -> list[str]:
+        return [f"{i.kind}:{i.target}@{i.time_s:.2f}s" for i in self.world.faults.injections[mark.injections:]] if mark else []
 
     def after_failure(self) -> dict:
         """What the simulator says about the cell after a failure (ground truth)."""
@@ -135,11 +173,12 @@ class _Run:
         arm.move_l(pose(goal_xy, product.servo_z_m))
         true_xy = arm.tcp_pose()[:2].copy()
         entry = {"trial": trial, "suction_offset_mm": offset_mm, "start_offset_mm": (start_offset * 1000).tolist(), "fault": None}
-        before = self.arm_faults()
+        mark, failure = self.begin(), None
         try:
             result = position(self.cell, product, self.estimator, self.control, true_xy + start_offset)
         except (ControlError, DeviceError) as exc:
             # Where the arm stopped is where this trial ended: its error counts, with the reason.
+            failure = exc
             entry.update(fault=f"{type(exc).__name__}: {exc}", converged=False, ticks=None, estimated_error_mm=None, **self.after_failure())
             final_xy = self.world.tcp_pose()[:2]
         else:
@@ -148,35 +187,43 @@ class _Run:
                          estimated_error_mm=float(np.linalg.norm(result.servo.error_m) * 1000.0))
             final_xy = result.final_xy
         error = final_xy - true_xy
-        if self.faults is not None:
-            entry["injected"] = self.injected_since(before)
-        return {**entry, "error_mm": float(np.linalg.norm(error) * 1000.0), "error_xy_mm": (error * 1000).tolist()}
+        error_mm = float(np.linalg.norm(error) * 1000.0)
+        if mark is not None:
+            entry["injected"] = self.injected_since(mark)
+            ok = failure is None and entry["converged"] and error_mm <= product.box.clearance_mm / 2.0
+            entry["fault_record"] = self.close(mark, failure, None, ok)
+        return {**entry, "error_mm": error_mm, "error_xy_mm": (error * 1000).tolist()}
+
+    def problems(self, p) -> list[str]:
+        """Why one placement (a ``Placement``) is not a proper one."""
+        problems = []
+        half = self.product.box.clearance_mm / 2.0
+        if abs(p.height_above_floor_mm) > ON_FLOOR_MM:
+            problems.append(f"slot {p.slot}: {p.height_above_floor_mm:.1f} mm above the floor")
+        if p.tilt_deg > UPRIGHT_DEG:
+            problems.append(f"slot {p.slot}: tilted {p.tilt_deg:.1f} deg")
+        if abs(p.yaw_deg) > UPRIGHT_DEG:
+            problems.append(f"slot {p.slot}: turned {p.yaw_deg:+.1f} deg in its slot")
+        if max(abs(e) for e in p.error_xy_mm) > half:
+            problems.append(f"slot {p.slot}: {p.error_xy_mm[0]:+.2f}, {p.error_xy_mm[1]:+.2f} mm off centre (play +-{half:g} mm)")
+        if p.touching:
+            problems.append(f"slot {p.slot}: touching {', '.join(p.touching)}")
+        return problems
 
     def judge(self, placed: dict[int, int]) -> list[str]:
         """Why the products placed so far (slot -> product index) are not properly packed."""
-        problems = []
-        half = self.product.box.clearance_mm / 2.0
-        for slot, index in sorted(placed.items()):
-            p = self.world.placement(index, slot)
-            if abs(p.height_above_floor_mm) > ON_FLOOR_MM:
-                problems.append(f"slot {slot}: {p.height_above_floor_mm:.1f} mm above the floor")
-            if p.tilt_deg > UPRIGHT_DEG:
-                problems.append(f"slot {slot}: tilted {p.tilt_deg:.1f} deg")
-            if max(abs(e) for e in p.error_xy_mm) > half:
-                problems.append(f"slot {slot}: {p.error_xy_mm[0]:+.2f}, {p.error_xy_mm[1]:+.2f} mm off centre (play +-{half:g} mm)")
-            if p.touching:
-                problems.append(f"slot {slot}: touching {', '.join(p.touching)}")
-        return problems
+        return [problem for slot, index in sorted(placed.items()) for problem in self.problems(self.world.placement(index, slot))]
 
     def sequence(self, index: int) -> dict:
         product, settings = self.product, self.settings
         rng = np.random.default_rng(np.random.SeedSequence([settings.seed, 1, index]))
         offsets_mm = rng.uniform(-product.suction_offset_range_mm, product.suction_offset_range_mm, settings.stages)
         self.world.reset_scene(filled=1)
-        before = self.arm_faults()
         placed = {0: self._product_in(0)}
         held: dict[int, int] = {}
         stages: list[dict] = []
+        marks = [self.begin()]  # the stage under way; re-armed at the start of each stage
+        first = marks[0]
 
         def picked(stage: int) -> None:
             held[stage] = self.world.held_product()
@@ -188,8 +235,13 @@ class _Run:
             placed[result.slot] = held[result.stage]
             problems = self.judge(placed)
             p = self.world.placement(held[result.stage], result.slot)
-            stages.append({**result.summary(), "ok": not problems, "problems": problems,
-                           "placement_error_xy_mm": list(p.error_xy_mm), "suction_offset_mm": float(offsets_mm[result.stage - 1])})
+            stage = {**result.summary(), "ok": not problems, "problems": problems,
+                     "placement_error_xy_mm": list(p.error_xy_mm), "suction_offset_mm": float(offsets_mm[result.stage - 1])}
+            if marks[-1] is not None:
+                own = not self.problems(p)
+                stage["fault_record"] = self.close(marks[-1], None, own, own and not problems)
+                marks.append(self.begin())
+            stages.append(stage)
             return not problems
 
         pack = PackSettings(stages=settings.stages, start_rule=settings.start_rule)
@@ -198,13 +250,23 @@ class _Run:
             pack_sequence(self.cell, product, self.estimator, self.control, pack, offsets_mm / 1000.0, judged, picked)
         except (ControlError, DeviceError) as exc:
             failure = {"stage": len(stages) + 1, "reason": f"{type(exc).__name__}: {exc}", **self.after_failure()}
+            if marks[-1] is not None:
+                failure["fault_record"] = self.close(marks[-1], exc, self._released_ok(marks[-1], held.get(len(stages) + 1), len(stages) + 1), False)
         if failure is None and stages and not stages[-1]["ok"]:
             failure = {"stage": stages[-1]["stage"], "reason": "; ".join(stages[-1]["problems"])}
         succeeded = sum(1 for s in stages if s["ok"]) if failure is None else failure["stage"] - 1
         result = {"sequence": index, "stages_succeeded": succeeded, "failure": failure, "stages": stages}
-        if self.faults is not None:
-            result["injected"] = self.injected_since(before)
+        if first is not None:
+            result["injected"] = self.injected_since(first)
+            self.world.faults.arm(self.world.time, [])
         return result
+
+    def _released_ok(self, mark, product: int | None, slot: int) -> bool | None:
+        """After a stage aborted: the judge's verdict on its product if it was released (None if not)."""
+        if product is None or not any(e[1] == "release" for e in self.world.vacuum.events[mark.vacuum_events:]):
+            return None
+        self.cell.clock.sleep_until(self.cell.clock.now() + SETTLE_S)
+        return not self.problems(self.world.placement(product, slot))
 
     def _product_in(self, slot: int) -> int:
         """The product standing in ``slot`` after a reset (ground truth)."""
@@ -240,20 +302,34 @@ def evaluate_estimator(
     """Both measurements with any ``Estimator``, on ``cell`` (built, not connected) or a newly
     opened simulated cell; the cell is released (and its renderers closed) at the end."""
     from ihvs.cell import open_cell
+    from ihvs.model_faults import with_model_faults
 
     settings.check()
     if not cell_config.is_sim:
         raise ConfigError(f"cell {cell_config.name!r} is not simulated: evaluation judges placements by the simulator's physics")
     PackSettings(stages=settings.stages, start_rule=settings.start_rule).check(product)
+    plans = fault_plans(settings, cell_config)
     started = time.perf_counter()
     cell = cell or open_cell(cell_config, product)
+    trials, sequences, guard = [], [], None
     try:
         with cell:
             cell.gripper.activate()
-            run = _Run(cell, product, estimator, settings, start_radius_mm)
-            trials = [run.positioning_trial(i) for i in range(settings.trials)]
+            run = _Run(cell, product, with_model_faults(estimator, cell) if plans else estimator, settings, start_radius_mm)
+            for plan in plans or [None]:
+                run.plan = plan
+                tag = {"fault_plan": plan.spec} if plan is not None else {}
+                trials += [{**run.positioning_trial(i), **tag} for i in range(settings.trials)]
             positioning_s = time.perf_counter() - started
-            sequences = [run.sequence(j) for j in range(settings.sequences)]
+            for plan in plans or [None]:
+                run.plan = plan
+                tag = {"fault_plan": plan.spec} if plan is not None else {}
+                sequences += [{**run.sequence(j), **tag} for j in range(settings.sequences)]
+            run.plan = None
+            if settings.guard_trials:
+                from ihvs.guard_report import run_guard_trials
+
+                guard = run_guard_trials(run, settings.guard_trials, settings.guard_yaw_deg, settings.guard_box_mm)
     finally:
         cell.simulation.close()  # its renderers hold GL contexts
     total_s = time.perf_counter() - started
@@ -275,7 +351,15 @@ def evaluate_estimator(
         },
         "seed": settings.seed,
         **({"faults": settings.faults} if settings.faults else {}),
+        **({"fault_report": _fault_summary(run.records, cell_config)} if plans else {}),
+        **({"guard": guard} if guard is not None else {}),
     }
+
+
+def _fault_summary(records: list[dict], cell_config: CellConfig) -> dict:
+    from ihvs.fault_report import summarise
+
+    return summarise(records, 1.0 / cell_config.control.rate_hz)
 
 
 def summary_line(report: dict) -> str:

@@ -57,9 +57,10 @@ class IhvsModel:
 
     # --- files ---------------------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = 1) -> "IhvsModel":
+    def load(cls, path: str | Path, threads: int | None = 1, check_guard: bool = True) -> "IhvsModel":
         """Load a checkpoint; ``CheckpointError`` if the file is unusable. ``threads``: torch's
-        intra-op threads for this process (None leaves the setting alone)."""
+        intra-op threads for this process (None leaves the setting alone). ``check_guard``
+        False lets a file with an old or damaged guard calibration load, to calibrate it anew."""
         tensors, info = read_checkpoint(path)
         if info.get("method") != cls.method:
             raise CheckpointError(f"{path}: a {info.get('method')!r} model, not an ihVS-NVAE one")
@@ -71,6 +72,10 @@ class IhvsModel:
                 Crop.from_list(info["crops"][role])
         except Exception as exc:  # noqa: BLE001  (any mismatch means the file does not describe this model)
             raise CheckpointError(f"{path}: the weights or metadata do not fit the ihVS-NVAE network ({exc})") from None
+        if "guard" in info and check_guard:
+            from ihvs.guard import GuardCalibration
+
+            GuardCalibration.from_info(info["guard"], source=str(path))  # a damaged calibration is refused here
         if threads is not None:
             torch.set_num_threads(threads)
         return cls(net, info)
@@ -78,6 +83,15 @@ class IhvsModel:
     def save(self, path: str | Path) -> Path:
         info = {k: v for k, v in self.info.items() if k not in ("format", "version", "sha256")}
         return save_checkpoint(path, self.net.state_dict(), info)
+
+    @property
+    def guard_calibration(self):
+        """The OOD guard's thresholds stored with the model (``ihvs.guard``), or None."""
+        if "guard" not in self.info:
+            return None
+        from ihvs.guard import GuardCalibration
+
+        return GuardCalibration.from_info(self.info["guard"], source=f"model for {self.product_name}")
 
     def check_compatible(self, cell: CellConfig, product: ProductConfig) -> None:
         """Raise ``CheckpointError`` if the cameras, colour modes, crops or product differ from
@@ -133,6 +147,36 @@ class IhvsModel:
                 means.append(mean.numpy())
                 stds.append(std.numpy())
         return np.concatenate(means) / MM_PER_M, np.concatenate(stds) / MM_PER_M
+
+    def hand_signals(self, images64: np.ndarray, chunk: int = 256) -> dict[str, np.ndarray]:
+        """What the OOD guard looks at in ``N x 64 x 64 x 3`` hand images: ``x_mm`` (N x 2, the mean
+        of q(x | I)), ``x_std_mm`` (its largest std) and ``hand_recon`` (as
+        ``hand_reconstruction_error``), per image."""
+        parts: dict[str, list] = {"x_mm": [], "x_std_mm": [], "hand_recon": []}
+        with torch.inference_mode():
+            for start in range(0, len(images64), chunk):
+                images = to_input(np.asarray(images64[start : start + chunk]))
+                mean, std = self.net.encode_hand(images)
+                parts["x_mm"].append(mean.numpy())
+                parts["x_std_mm"].append(std.max(dim=1).values.numpy())
+                parts["hand_recon"].append(((self.net.decode_hand(mean) - images) ** 2).mean(dim=(1, 2, 3)).numpy())
+        return {k: np.concatenate(v).astype(float) for k, v in parts.items()}
+
+    def inhand_signals(self, images64: np.ndarray, chunk: int = 256) -> dict[str, np.ndarray]:
+        """What the OOD guard looks at in ``N x 64 x 64 x 3`` in-hand images: ``goal_mm`` (N x 2),
+        ``goal_std_mm`` (the largest std of p(x_g | z)), ``z_std`` (the largest std of q(z | I_z))
+        and ``inhand_recon`` (as ``inhand_reconstruction_error``), per image."""
+        parts: dict[str, list] = {"goal_mm": [], "goal_std_mm": [], "z_std": [], "inhand_recon": []}
+        with torch.inference_mode():
+            for start in range(0, len(images64), chunk):
+                images = to_input(np.asarray(images64[start : start + chunk]))
+                z, z_std = self.net.encode_inhand(images)
+                goal, goal_std = self.net.predict_goal(z)
+                parts["goal_mm"].append(goal.numpy())
+                parts["goal_std_mm"].append(goal_std.max(dim=1).values.numpy())
+                parts["z_std"].append(z_std.max(dim=1).values.numpy())
+                parts["inhand_recon"].append(((self.net.decode_inhand(z) - images) ** 2).mean(dim=(1, 2, 3)).numpy())
+        return {k: np.concatenate(v).astype(float) for k, v in parts.items()}
 
     def goal_from_inhand_batch(self, images64: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``N x 64 x 64 x 3`` uint8 in-hand images to goal means and stds, ``N x 2``, metres."""

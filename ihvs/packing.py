@@ -22,6 +22,14 @@ The next start, p_0 of stage n + 1, follows ``start_rule``:
 - ``"literal"``: ``p_0 = p_T``, as Algorithm 1 writes it.
 
 The first stage starts above its slot's nominal centre (the product config's ``slot_xy``).
+
+Faults: every move with a product on the pads is watched (the gripper checked while it runs),
+so a product lost in transfer stops the arm at once and is never followed by a release. A grip
+that fails, or a product dropped while lifting it, at the supply is gripped again up to
+``control.retry.supply_regrips`` times: it still lies there. Nothing else is retried. With an
+estimator that carries an OOD guard (``ihvs.guard``), the in-hand image is checked before the
+servo, the hand image before the servo and again before lowering; a refusal is a ``GuardError``
+with the product still held.
 """
 
 from __future__ import annotations
@@ -34,7 +42,8 @@ import numpy as np
 
 from ihvs.cell import Cell
 from ihvs.config import ControlConfig, ProductConfig, pose
-from ihvs.control import SETTLE_S, Estimator, Goal, ServoResult, move_by_estimate, read_goal, servo
+from ihvs.control import SETTLE_S, Estimator, Goal, ServoResult, model_input, move_by_estimate, read_goal, servo
+from ihvs.drivers.errors import GripError, ObjectLostError
 from ihvs.errors import ConfigError, ControlError
 
 log = logging.getLogger(__name__)
@@ -50,6 +59,7 @@ class PackSettings:
     # Lower only if the servo's last estimate puts the goal closer than this; further off, the
     # product would be lowered onto a wall or a neighbour.
     place_max_error_mm: float = 1.0
+    guard: bool = True  # use the estimator's OOD guard, if it has one
 
     def check(self, product: ProductConfig) -> None:
         problems = []
@@ -102,33 +112,53 @@ def _settle(cell: Cell) -> None:
     cell.clock.sleep_until(cell.clock.now() + SETTLE_S)
 
 
-def pick_from_supply(cell: Cell, product: ProductConfig, offset_y_m: float = 0.0) -> np.ndarray:
+def pick_from_supply(cell: Cell, product: ProductConfig, offset_y_m: float = 0.0, regrips: int = 0) -> np.ndarray:
     """Approach from above, descend onto the product, grip, lift straight up to the servo height.
     ``offset_y_m`` moves the pick point along the product's long axis (evaluation varies it the
-    way the products' positions vary at a real supply). Returns the pick XY."""
+    way the products' positions vary at a real supply). A failed grip or a product lost during
+    the lift is tried again ``regrips`` times (it lies at the supply still). Returns the pick XY."""
     xy = np.array(product.supply.xy_m, dtype=float) + (0.0, offset_y_m)
-    cell.arm.move_l(pose(xy, product.supply_pick_z_m + product.motion.approach_mm / 1000.0))
-    cell.arm.move_l(pose(xy, product.supply_pick_z_m))
-    cell.gripper.grip()
-    cell.arm.move_l(pose(xy, product.servo_z_m))
-    cell.gripper.require_object()
-    return xy
+    for attempt in range(regrips + 1):
+        cell.arm.move_l(pose(xy, product.supply_pick_z_m + product.motion.approach_mm / 1000.0))
+        cell.arm.move_l(pose(xy, product.supply_pick_z_m))
+        try:
+            cell.gripper.grip()
+            cell.arm.move_l(pose(xy, product.servo_z_m), watch=cell.gripper.require_object)
+            return xy
+        except (GripError, ObjectLostError) as exc:
+            cell.arm.stop()
+            if attempt == regrips:
+                raise
+            cell.note(exc, f"the product is still at the supply: gripping it again (retry {attempt + 1} of {regrips})")
+            _settle(cell)  # a product that just fell comes to rest before the pads come down on it
+    raise AssertionError("unreachable")  # the loop returns or raises
 
 
-def position(cell: Cell, product: ProductConfig, estimator: Estimator, control: ControlConfig, start_xy) -> Positioning:
+def _guard(estimator: Estimator, use: bool):
+    return getattr(estimator, "guard", None) if use else None
+
+
+def position(
+    cell: Cell, product: ProductConfig, estimator: Estimator, control: ControlConfig, start_xy, use_guard: bool = True,
+) -> Positioning:
     """Move to p_0, estimate the goal from ``I_z``, servo (or, for an estimator whose ``approach``
-    is ``"one_shot"``, move once by the estimate), apply the final correction."""
+    is ``"one_shot"``, move once by the estimate), apply the final correction. With the
+    estimator's guard, the in-hand and hand views are checked before the servo."""
     start = np.asarray(start_xy, dtype=float)
-    cell.arm.move_l(pose(start, product.servo_z_m))
+    cell.arm.move_l(pose(start, product.servo_z_m), watch=cell.gripper.require_object)
     _settle(cell)
-    goal = read_goal(cell, product, estimator, control)
+    guard = _guard(estimator, use_guard)
+    inspect = (lambda image: guard.check_inhand(image).require("servo with this product")) if guard else None
+    goal = read_goal(cell, product, estimator, control, inspect)
+    if guard is not None:
+        guard.check_hand(model_input(cell, product, "hand", control)).require("servo from this view")
     if getattr(estimator, "approach", "servo") == "one_shot":
         result = move_by_estimate(cell, product, estimator, goal.mean_m, control)
     else:
         result = servo(cell, product, estimator, goal.mean_m, control)
     if np.any(goal.correction_m):
         tcp = cell.arm.tcp_pose()
-        cell.arm.move_l(pose(tcp[:2] + goal.correction_m, product.servo_z_m))
+        cell.arm.move_l(pose(tcp[:2] + goal.correction_m, product.servo_z_m), watch=cell.gripper.require_object)
     cell.gripper.require_object()
     return Positioning(start, goal, result, cell.arm.tcp_pose()[:2].copy())
 
@@ -137,7 +167,7 @@ def place(cell: Cell, product: ProductConfig) -> np.ndarray:
     """Lower straight down from where the TCP is, release, lift back. Returns the place XY."""
     xy = cell.arm.tcp_pose()[:2].copy()
     cell.gripper.require_object()  # never release anything but the product, over its slot
-    cell.arm.move_l(pose(xy, product.place_z_m))
+    cell.arm.move_l(pose(xy, product.place_z_m), watch=cell.gripper.require_object)
     cell.gripper.release()
     cell.arm.move_l(pose(xy, product.servo_z_m))
     return xy
@@ -159,16 +189,19 @@ def pack_stage(
     slot = settings.first_slot + stage - 1
     started = cell.clock.now()
     try:
-        pick_xy = pick_from_supply(cell, product, pick_offset_m)
+        pick_xy = pick_from_supply(cell, product, pick_offset_m, control.retry.supply_regrips)
         if on_picked is not None:
             on_picked(stage)
-        result = position(cell, product, estimator, control, start_xy)
+        result = position(cell, product, estimator, control, start_xy, settings.guard)
         estimated = float(np.linalg.norm(result.servo.error_m) * 1000.0)
         if not estimated < settings.place_max_error_mm:
             raise ControlError(
                 f"stage {stage}: after {result.servo.ticks} ticks the estimate still puts slot {slot} {estimated:.1f} mm "
                 f"away (placing needs under {settings.place_max_error_mm} mm): not lowering; the product is still held"
             )
+        guard = _guard(estimator, settings.guard)
+        if guard is not None:
+            guard.check_hand(model_input(cell, product, "hand", control)).require(f"lower the product into slot {slot}")
         place(cell, product)
     finally:
         cell.arm.stop()

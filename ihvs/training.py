@@ -150,6 +150,12 @@ def train_ihvs(request: TrainRequest) -> TrainResult:
 
     info["training"] = {"seconds": seconds, "epochs": config.training.epochs, "last_epoch": history[-1]}
     model = IhvsModel(net, info)
+    if held_inputs is not None:
+        # The OOD guard's limits, from frames the network never trained on (ihvs.guard).
+        from ihvs.guard import calibrate
+
+        hand = held_inputs.hand.reshape(-1, *held_inputs.hand.shape[2:])
+        info["guard"] = calibrate(model, hand, held_inputs.inhand, source={"dataset_uid": dataset.uid, "episodes": held_ids}).to_info()
     model_path = model.save(request.out)
     config_path, log_path = sidecar_paths(request.out)
     _write_resolved_config(config_path, request, info)

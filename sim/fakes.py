@@ -34,6 +34,7 @@ SETTLE_TOLERANCE_M = 0.00005  # a move is done when the TCP is this close to its
 SETTLE_TIMEOUT_S = 0.5
 RELEASE_TIME_S = 0.05  # vent time of a passive release
 WORKSPACE_CHECK_STEPS = 10  # 50 Hz, as the real driver's monitor thread
+MOVE_WATCH_S = 0.05  # a move's watch (the held product, say) runs this often, as the real driver's poll
 
 
 def shared_world(context) -> SimWorld:
@@ -121,19 +122,38 @@ class SimArm(Arm):
         self.world.controller.stop()
 
     def _move_l(self, pose: np.ndarray, speed: float, acceleration: float) -> None:
+        fault = self.world.faults.move_started(self.world.time)
+        if fault == "protective_stop":
+            self.world.controller.trip()
+        elif fault == "connection_lost":
+            self._lose_connection()
         self._check()
         controller = self.world.controller
         controller.move(pose, speed, acceleration)
         duration = controller.segment.duration if controller.segment else 0.0
-        self.world.advance_until(lambda: not controller.moving or controller.protective_stop, duration + 1.0)
-        self._check()
-        settled = self.world.advance_until(
-            lambda: float(np.linalg.norm(self.world.tcp_pose()[:3] - pose[:3])) < SETTLE_TOLERANCE_M or controller.protective_stop,
-            SETTLE_TIMEOUT_S,
-        )
-        self._check()
+        try:
+            self._advance_watching(lambda: not controller.moving or controller.protective_stop, duration + 1.0)
+            self._check()
+            settled = self._advance_watching(
+                lambda: float(np.linalg.norm(self.world.tcp_pose()[:3] - pose[:3])) < SETTLE_TOLERANCE_M or controller.protective_stop,
+                SETTLE_TIMEOUT_S,
+            )
+            self._check()
+        except BaseException:
+            controller.stop()  # as the real driver: a move is stopped on every way out
+            raise
         if not settled:
             raise LimitError(f"{self.name} did not reach {np.round(pose[:3], 4).tolist()} (out of reach?)", self.name)
+
+    def _advance_watching(self, done, timeout_s: float) -> bool:
+        """Advance until ``done()`` or the timeout, running the move's watch every MOVE_WATCH_S."""
+        end = self.world.time + timeout_s
+        while True:
+            if self.world.advance_until(done, min(MOVE_WATCH_S, max(end - self.world.time, 0.0))):
+                return True
+            if self.world.time >= end - 0.5 * self.world.dt:
+                return False
+            self._poll_move_watch()
 
     def _watch_workspace(self) -> None:
         """Stop a held speed command at the workspace box, as the real driver's monitor does."""
@@ -230,10 +250,10 @@ class SimCamera(Camera):
         return {"serial": self.serial, "mode": f"{mode.width}x{mode.height}@{mode.fps}", "simulated": True}
 
     def _read(self, timeout_s: float) -> Frame:
-        fault = self.world.faults.camera_fault(self.role, self.world.time)
+        fault = self.world.faults.camera_fault(self.role, self.world.time, has_frame=self._last_frame is not None)
         if fault is None:
             frame = self._next_frame(timeout_s)
-        elif fault.kind == "camera_freeze" and self._last_frame is not None:
+        elif fault.kind == "camera_freeze":
             return self._last_frame  # the same frame again: the base class must refuse it
         elif fault.kind == "camera_dead":
             self.world.advance_to(self.world.time + timeout_s)

@@ -10,7 +10,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ihvs.config import ProductConfig
+from ihvs.config import Label, ProductConfig
 from ihvs.sim.config import CameraMount, SimCameraConfig, SimWorldConfig
 from ihvs.sim.labels import TEXTURE_PX, label_texture
 
@@ -25,6 +25,8 @@ TOOL_DOWN_R = np.diag([1.0, -1.0, -1.0])
 # A product this close to a pad counts as touching it (suction seals over a small gap).
 PAD_TOUCH_M = 0.0015
 PARK_XY = (0.0, -0.45)  # products not in play wait here, out of every camera's view
+LABEL_MATERIAL, FOREIGN_MATERIAL = "label", "label_foreign"
+FOREIGN_SEED_OFFSET = 7919
 
 GROUP_VISUAL, GROUP_COLLISION = 1, 3
 # Stiffer than MuJoCo's default contact (0.02 s): cardboard on cardboard under the arm's push
@@ -59,6 +61,7 @@ class SceneIndex:
     welds: list[int] = field(default_factory=list)
     key_light: int = -1
     tcp_offset_m: float = 0.0  # flange to TCP along the tool axis
+    materials: dict[str, int] = field(default_factory=dict)  # product label materials by name
 
 
 def _camera_axes(mount: CameraMount, tcp_in_tool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,11 +140,23 @@ def _add_box(spec: mujoco.MjSpec, product: ProductConfig, colour) -> None:
         body.add_geom(name=name, size=size, pos=pos, **common)
 
 
-def _add_products(spec: mujoco.MjSpec, product: ProductConfig, label: np.ndarray) -> None:
-    texture = spec.add_texture(name="label", type=mujoco.mjtTexture.mjTEXTURE_2D, width=TEXTURE_PX, height=TEXTURE_PX, nchannel=3)
+def foreign_label(label: Label) -> Label:
+    """The label of another product of the same line: same colours, another print. A held
+    product wearing it is the 'wrong product in the hand' the OOD guard must notice."""
+    return label.model_copy(update={"pattern_seed": label.pattern_seed + FOREIGN_SEED_OFFSET})
+
+
+def _add_label_material(spec: mujoco.MjSpec, name: str, label: np.ndarray) -> None:
+    texture = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=TEXTURE_PX, height=TEXTURE_PX, nchannel=3)
     texture.data = label.tobytes()
-    material = spec.add_material(name="label", specular=0.1, shininess=0.2)
-    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "label"
+    material = spec.add_material(name=name, specular=0.1, shininess=0.2)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+
+
+def _add_products(spec: mujoco.MjSpec, product: ProductConfig, label: np.ndarray) -> None:
+    _add_label_material(spec, "label", label)
+    # Drawn without the world's generator, so that adding it changes no other draw of a seed.
+    _add_label_material(spec, FOREIGN_MATERIAL, label_texture(foreign_label(product.label)))
     half = [product.size.width_mm / 2000.0, product.size.length_mm / 2000.0, product.size.height_mm / 2000.0]
     for i in range(product.box.slots):
         body = spec.worldbody.add_body(name=f"product{i}", pos=[PARK_XY[0] + 0.12 * i, PARK_XY[1], half[2]])
@@ -211,4 +226,5 @@ def build_model(
             index.product_qpos.append(int(model.jnt_qposadr[joint]))
             index.product_dof.append(int(model.jnt_dofadr[joint]))
             index.welds.append(model.equality(f"vacuum{i}").id)
+        index.materials = {name: model.material(name).id for name in (LABEL_MATERIAL, FOREIGN_MATERIAL)}
     return model, index

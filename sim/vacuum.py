@@ -22,6 +22,9 @@ class Vacuum:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, on_attach=lambda geom: None):
         self.model, self.data, self.index = model, data, index
         self.on_attach = on_attach  # told which product geom now belongs to the tool (or None)
+        # Ground truth for evaluation: (time, "release" | "leak" | "torn_off", product) each time
+        # a held product left the pads. Kept across resets.
+        self.events: list[tuple[float, str, int]] = []
         self.reset()
 
     def reset(self) -> None:
@@ -41,6 +44,7 @@ class Vacuum:
 
     def release(self, active: bool) -> None:
         self.state = VacuumState.ACTIVE_RELEASE if active else VacuumState.PASSIVE_RELEASE
+        self._record("release")
         self.detach()
         self.lost = False
 
@@ -66,6 +70,7 @@ class Vacuum:
             if not self.lost:
                 self._try_attach()
         elif self._weld_force() > HOLD_FORCE_N:
+            self._record("torn_off")
             self.detach()
             self.lost = True
 
@@ -99,8 +104,13 @@ class Vacuum:
 
     def drop(self) -> None:
         """The product falls off while suction stays on (a leak); for fault injection."""
+        self._record("leak")
         self.detach()
         self.lost = True
+
+    def _record(self, kind: str) -> None:
+        if self.attached is not None:
+            self.events.append((float(self.data.time), kind, self.attached))
 
     def touching_product(self) -> int | None:
         """The product both pads touch (closer than PAD_TOUCH_M), if any."""

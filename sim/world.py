@@ -18,8 +18,8 @@ import numpy as np
 
 from ihvs.config import CellConfig, ProductConfig, pose
 from ihvs.sim.controller import CartesianController
-from ihvs.sim.faults import FaultInjector
-from ihvs.sim.scene import PARK_XY, PARKED_BITS, PRODUCT_BITS, build_model
+from ihvs.sim.faults import WATCHDOG_S, FaultInjector
+from ihvs.sim.scene import FOREIGN_MATERIAL, LABEL_MATERIAL, PARK_XY, PARKED_BITS, PRODUCT_BITS, build_model
 from ihvs.sim.vacuum import Vacuum
 
 HOME_LIFT_M = 0.05  # home: this far above the servo height over slot 1
@@ -38,6 +38,7 @@ class Placement:
     height_above_floor_mm: float
     tilt_deg: float
     touching: tuple[str, ...]
+    yaw_deg: float = 0.0  # turned about the vertical, against the slot's axes
 
     @property
     def error_mm(self) -> float:
@@ -103,6 +104,9 @@ class SimWorld:
                 self.vacuum.drop()
             elif kind == "protective_stop":
                 self.controller.trip()
+        lost = self.faults.connection_lost_at
+        if lost is not None and self.data.time >= lost + WATCHDOG_S and self.controller.moving:
+            self.controller.stop()  # the controller's watchdog: the client fell silent
 
     def advance_to(self, t: float) -> None:
         """Step physics until simulated time reaches ``t`` (to within half a step)."""
@@ -164,10 +168,20 @@ class SimWorld:
         self._renderers.clear()
 
     # --- scenes --------------------------------------------------------------------------------
-    def reset_scene(self, filled: int = 1, held: bool = False, held_offset_mm: float = 0.0, tcp_xy=None) -> None:
+    def reset_scene(
+        self, filled: int = 1, held: bool = False, held_offset_mm: float = 0.0, tcp_xy=None,
+        next_yaw_deg: float = 0.0, box_offset_mm=None, next_foreign: bool = False,
+    ) -> None:
         """Reset to: the first ``filled`` slots filled; then either the next product held with
         ``held_offset_mm`` suction offset above its slot (TCP at ``tcp_xy``, default: the pose
-        that places it centred) or waiting at the supply, the arm at home above the box."""
+        that places it centred) or waiting at the supply, the arm at home above the box.
+
+        Abnormal scenes, for the out-of-distribution guard. The next product (held, or the one
+        waiting at the supply) is turned by ``next_yaw_deg`` about the vertical (held: about the
+        suction point, a bad grip; at the supply: about its centre, so the pick makes the bad
+        grip), and with ``next_foreign`` wears another product's label (the wrong product).
+        ``box_offset_mm=(dx, dy)`` puts the box and what is in it that far off its configured
+        pose, instead of the variation's random draw."""
         product = self.product
         now = self.data.time
         mujoco.mj_resetData(self.model, self.data)
@@ -177,14 +191,15 @@ class SimWorld:
             slots = product.box.slots
             if not 0 <= filled <= slots or (held and filled >= slots):
                 raise ValueError(f"scene with {filled} filled slots (held={held}) does not fit a {slots}-slot box")
-            self._place_box()
+            self._place_box(box_offset_mm)
+            self._set_labels(filled if next_foreign else None)
             for i in range(slots):
                 self._park(i)
             for i in range(filled):
                 self._put_product(i, self.slot_xy(i))
             self._supply_queue = list(range(filled + (1 if held else 0), slots))
             if not held:
-                self._feed_supply(force=True)
+                self._feed_supply(force=True, yaw_deg=next_yaw_deg)
         if held:
             slot = self.slot_xy(filled)
             offset = held_offset_mm / 1000.0
@@ -198,8 +213,12 @@ class SimWorld:
         mujoco.mj_forward(self.model, self.data)
         if held:
             tcp = self.data.site_xpos[self.index.tcp_site]
-            centre = tcp - np.array([0.0, offset, product.size.height_mm / 2000.0])
-            self._set_product_pose(filled, centre)
+            yaw = math.radians(next_yaw_deg)
+            # The product's centre sits ``offset`` from the suction point along its long axis,
+            # which the yaw turns about the vertical through the suction point.
+            along = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+            centre = tcp - offset * along - np.array([0.0, 0.0, product.size.height_mm / 2000.0])
+            self._set_product_pose(filled, centre, quat=_yaw_quat(yaw))
             mujoco.mj_forward(self.model, self.data)
             self.vacuum.attach(filled)
         self.controller.protective_stop = False
@@ -235,13 +254,22 @@ class SimWorld:
             q = q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), error)
         raise ValueError(f"no joint solution reaches TCP pose {np.round(target, 4).tolist()}")
 
-    def _place_box(self) -> None:
+    def _place_box(self, offset_mm=None) -> None:
         spread = self.config.variation.box_offset_mm / 1000.0
-        self._box_offset = self.rng.uniform(-spread, spread, 2) if spread > 0 else np.zeros(2)
+        if offset_mm is not None:
+            self._box_offset = np.asarray(offset_mm, dtype=float).reshape(2) / 1000.0
+        else:
+            self._box_offset = self.rng.uniform(-spread, spread, 2) if spread > 0 else np.zeros(2)
         box = self.product.box
         centre = np.array(box.slot0_xy_m) + ((box.slots - 1) / 2 * self.product.pitch_m, 0.0)
         self.model.body_pos[self.index.box_body][:2] = centre + self._box_offset
         self.model.body_pos[self.model.body("supply_mat").id][:2] = self.product.supply.xy_m
+
+    def _set_labels(self, foreign: int | None) -> None:
+        """Every product wears its own label, except ``foreign``, which wears another product's."""
+        materials = self.index.materials
+        for i, geom in enumerate(self.index.product_geoms):
+            self.model.geom_matid[geom] = materials[FOREIGN_MATERIAL if i == foreign else LABEL_MATERIAL]
 
     def _set_product_pose(self, i: int, centre, quat=(1.0, 0.0, 0.0, 0.0), parked: bool = False) -> None:
         # A parked product floats out of the way with collisions and gravity off, so that it
@@ -254,14 +282,15 @@ class SimWorld:
         self.data.qpos[adr + 3 : adr + 7] = quat
         self.data.qvel[dof : dof + 6] = 0.0
 
-    def _put_product(self, i: int, xy, surface_z: float | None = None, parked: bool = False) -> None:
+    def _put_product(self, i: int, xy, surface_z: float | None = None, parked: bool = False, yaw_deg: float = 0.0) -> None:
         z = self.product.floor_z_m if surface_z is None else surface_z
-        self._set_product_pose(i, (xy[0], xy[1], z + self.product.size.height_mm / 2000.0), parked=parked)
+        quat = _yaw_quat(math.radians(yaw_deg))
+        self._set_product_pose(i, (xy[0], xy[1], z + self.product.size.height_mm / 2000.0), quat=quat, parked=parked)
 
     def _park(self, i: int) -> None:
         self._put_product(i, (PARK_XY[0] + 0.12 * (i - 2), PARK_XY[1]), surface_z=0.0, parked=True)
 
-    def _feed_supply(self, force: bool = False) -> None:
+    def _feed_supply(self, force: bool = False, yaw_deg: float = 0.0) -> None:
         """Put the next waiting product on the supply spot once it is free (the operator's or the
         conveyor's job on the real cell)."""
         if not self._supply_queue:
@@ -272,7 +301,7 @@ class SimWorld:
             if np.linalg.norm(self.data.xpos[body][:2] - supply) < reach:
                 return
         i = self._supply_queue.pop(0)
-        self._put_product(i, supply, surface_z=self.product.supply.surface_z_m)
+        self._put_product(i, supply, surface_z=self.product.supply.surface_z_m, yaw_deg=yaw_deg)
         if not force:
             mujoco.mj_forward(self.model, self.data)
 
@@ -311,11 +340,17 @@ class SimWorld:
                 if name != "box_floor" and name.startswith(("box_", "product")):
                     touching.add(name)
         error = (centre[:2] - self.slot_xy(slot)) * 1000.0
+        axes = self.data.xmat[body].reshape(3, 3)
         return Placement(
             product=i, slot=slot, error_xy_mm=(float(error[0]), float(error[1])),
             height_above_floor_mm=float((bottom - self.product.floor_z_m) * 1000.0),
             tilt_deg=float(np.degrees(np.arccos(np.clip(up[2], -1, 1)))), touching=tuple(sorted(touching)),
+            yaw_deg=float(np.degrees(math.atan2(axes[1, 0], axes[0, 0]))),
         )
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
 
 def _rotation_vector(quat: np.ndarray) -> np.ndarray:

@@ -43,7 +43,13 @@ control:
   converge_ticks: 2
   max_ticks: 40
   max_missed_deadlines: 3
-  frame_timeout_s: 0.5
+  frame_timeout_s: 0.5         # while the arm servos a read waits at most half a period
+  max_frame_delay_s: 0.1       # a frame later than this beyond the camera's usual latency is refused
+  watch_hz: 10                 # gripper checks between ticks: a lost product stops the arm within 0.1 s
+  max_displacement_mm: 100     # no model is trusted with a goal further than this
+  retry:                       # only where safe; never after a protective stop or a lost connection
+    frame_rereads: 1           # after one stale or late frame: stop, read again
+    supply_regrips: 1          # after a failed grip or a drop at the supply: grip again
 
 sim:
   timestep_s: 0.002           # 500 Hz, the UR e-series control rate

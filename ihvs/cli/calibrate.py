@@ -16,6 +16,12 @@ mm per pixel and the camera's rotation relative to the robot's axes. With --prod
 to the working view (hand: above the box with a product held; in-hand: just above a product at the
 supply); without, it measures where the arm stands.
 
+guard: computes the out-of-distribution guard's limits for an ihVS-NVAE model from the held-out
+episodes of the data it was trained on and stores them in the model file ('ihvs train' does this
+by itself; this is for older files or other quantiles).
+
+    ihvs calibrate guard --model models/led.safetensors --data data/led
+
 On the simulated cell each view is set up by resetting the world. On the real cell the command
 says what to set up (products in the box, one in the hand) and waits for Enter before it moves.
 """
@@ -59,6 +65,16 @@ def add_parser(sub) -> None:
     add_product(check, required=False)
     check.add_argument("--step-mm", type=float, default=4.0, metavar="MM", help="step size in X and Y (0.5-5 mm, default 4)")
     check.set_defaults(run=run_check)
+
+    guard = actions.add_parser("guard", help="calibrate a model's out-of-distribution guard on its held-out data",
+                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    guard.add_argument("--model", required=True, type=Path, metavar="MODEL", help="ihVS-NVAE model file written by 'ihvs train'")
+    guard.add_argument("--data", required=True, type=Path, metavar="DATA", help="the dataset it was trained on")
+    guard.add_argument("--quantile", type=float, default=0.99, help="quantile of the held-out signals each limit starts from (default: 0.99)")
+    guard.add_argument("--margin", type=float, default=1.5, help="factor on that quantile for the hand signals (default: 1.5)")
+    guard.add_argument("--inhand-margin", type=float, default=2.0,
+                       help="factor for the in-hand signals, estimated from one image per episode (default: 2.0)")
+    guard.set_defaults(run=run_guard)
 
 
 def _add_camera(parser: argparse.ArgumentParser) -> None:
@@ -164,4 +180,20 @@ def run_check(args) -> int:
         result = measure(cell, role, args.step_mm)
     lines, warnings = assess(result, product, crop)
     print("\n".join(lines + warnings))
+    return 0
+
+
+def run_guard(args) -> int:
+    from ihvs.errors import ConfigError
+    from ihvs.guard import calibrate_model_file
+
+    if not 0 < args.quantile <= 1 or min(args.margin, args.inhand_margin) < 1:
+        raise ConfigError(f"--quantile {args.quantile} must lie in (0, 1] and --margin {args.margin} and --inhand-margin "
+                          f"{args.inhand_margin} be at least 1")
+    calibration = calibrate_model_file(args.model, args.data, args.quantile, args.margin, args.inhand_margin)
+    limits = ", ".join(f"{name} {value:.4g}" for name, value in calibration.limits.items())
+    print(f"guard limits (q{calibration.quantile:g} x {calibration.margin:g} of {calibration.samples['hand']} hand frames, "
+          f"x {calibration.inhand_margin:g} of "
+          f"{calibration.samples['inhand']} in-hand images): {limits}")
+    print(f"stored in {args.model}")
     return 0

@@ -18,8 +18,9 @@ def add_product(parser: argparse.ArgumentParser, required: bool = True) -> None:
     )
 
 
-def load_pair(cell_path: Path, product_path: Path) -> tuple[CellConfig, ProductConfig]:
-    """Both configs, checked against each other (the workspace must hold the box and supply)."""
+def load_pair(cell_path: Path, product_path: Path, require_crops: bool = False) -> tuple[CellConfig, ProductConfig]:
+    """Both configs, checked against each other (the workspace must hold the box and supply;
+    with ``require_crops``, the product needs a crop for each configured camera and mode)."""
     cell, product = load_cell(cell_path), load_product(product_path)
-    check_cell_product(cell, product, str(cell_path), str(product_path))
+    check_cell_product(cell, product, str(cell_path), str(product_path), require_crops=require_crops)
     return cell, product

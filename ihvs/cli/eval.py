@@ -10,6 +10,20 @@ XY distance to the true pose. Sequential: one product pre-placed, four placed by
 code, each judged by the physics (on the floor, upright, inside its slot's clearance, touching
 no wall or neighbour); a sequence stops at its first failure. The same --seed gives the same
 trials. The JSON holds every trial and stage; --tick-log every control tick.
+
+Faults (--faults SPEC, or the cell config's sim.faults): each fault of the spec runs in its own
+trials and sequences, armed anew before each positioning and at the start of each stage, with
+triggers counted from there (``ihvs.sim.faults``: @reads=, @commands=, @moves=, @s=, @for=).
+The report's fault_report says per fault: injected, detected, the arm still within one control
+period (sim ground truth), products lost by the fault or lost or misplaced by ihvs, and the
+success of the trials the fault did not reach. E.g. a vacuum leak 1.5 s into the transfer to
+the box, one at the lift at the supply (re-gripped), a camera that freezes in the servo:
+
+    ihvs eval ... --trials 4 --sequences 2 --stages 2 --json out/faults.json \
+        --faults 'vacuum_loss@moves=3@s=1.5,vacuum_loss@moves=2,camera_freeze:hand@reads=3'
+
+Guard (--guard-trials N): N single packing stages per scene (normal, wrong product, product
+rotated in the hand, box moved) measure the OOD guard's false refusals and catches.
 """
 
 from __future__ import annotations
@@ -41,22 +55,39 @@ def add_parser(sub) -> None:
     parser.add_argument("--cfil-approach", choices=("one_shot", "servo"), default=None,
                         help="how the baseline's position estimate moves the arm (default: the model's, one_shot)")
     parser.add_argument("--faults", default=None, metavar="SPEC",
-                        help="inject sim faults before each trial and sequence, e.g. 'camera_freeze:hand@reads=5,vacuum_loss@s=8'")
+                        help="inject sim faults, each in its own trials, e.g. 'camera_freeze:hand@reads=5,vacuum_loss@moves=3@s=1.5'")
+    parser.add_argument("--guard-trials", type=int, default=0, metavar="N", help="packing stages per OOD guard scene (default: 0, none)")
+    parser.add_argument("--guard-yaw-deg", default="10", metavar="DEG[,DEG]", help="rotations in the hand the guard trials use (default: 10)")
+    parser.add_argument("--guard-box-mm", type=float, default=20.0, metavar="MM", help="box displacement the guard trials use (default: 20)")
     parser.add_argument("--tick-log", type=Path, default=None, metavar="JSONL", help="append every control tick as a JSON line")
     parser.set_defaults(run=run)
 
 
 def run(args) -> int:
+    from ihvs.errors import ConfigError
     from ihvs.evaluation import EvalSettings, evaluate, summary_line
 
-    cell_config, product = load_pair(args.cell, args.product)
+    cell_config, product = load_pair(args.cell, args.product, require_crops=True)
+    try:
+        yaws = tuple(float(v) for v in args.guard_yaw_deg.split(","))
+    except ValueError:
+        raise ConfigError(f"--guard-yaw-deg {args.guard_yaw_deg!r}: give degrees, e.g. 5,10") from None
     settings = EvalSettings(
         trials=args.trials, sequences=args.sequences, stages=args.stages, seed=args.seed,
         start_radius_mm=args.start_radius_mm, start_rule=args.start_rule, tick_log=args.tick_log, faults=args.faults,
+        guard_trials=args.guard_trials, guard_yaw_deg=yaws, guard_box_mm=args.guard_box_mm,
     )
     report = evaluate(cell_config, product, args.model, settings, method=args.method, cfil_approach=args.cfil_approach)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2) + "\n")
     print(summary_line(report))
+    if "fault_report" in report:
+        from ihvs.fault_report import table
+
+        print(table(report["fault_report"]))
+    if "guard" in report:
+        from ihvs.guard_report import guard_table
+
+        print(guard_table(report["guard"]))
     print(f"wrote {args.json}")
     return 0

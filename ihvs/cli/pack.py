@@ -42,7 +42,7 @@ def run(args) -> int:
     from ihvs.estimators import load_estimator
     from ihvs.packing import PackSettings, pack_sequence
 
-    cell_config, product = load_pair(args.cell, args.product)
+    cell_config, product = load_pair(args.cell, args.product, require_crops=True)
     settings = PackSettings(stages=args.stages, start_rule=args.start_rule)
     settings.check(product)
     estimator = load_estimator(args.model, cell_config, product)
@@ -62,6 +62,9 @@ def run(args) -> int:
 
     with open_cell(cell_config, product) as cell:
         if cell.simulation is not None:
+            from ihvs.model_faults import with_model_faults
+
+            estimator = with_model_faults(estimator, cell)  # the cell config's sim.faults may hit the model too
             cell.simulation.reset_scene(filled=1)
         cell.gripper.activate()
         pack_sequence(cell, product, estimator, cell_config.control, settings, on_stage=report)

@@ -123,7 +123,16 @@ def test_every_call_of_a_full_session_binds_to_the_library_signature(fake_rtde):
         arm.move_l([0.05, 0.2, 0.1, 3.14159, 0, 0])
         arm.health()
         fake_rtde.control.move_duration_s = 5.0
-        fake_rtde.receive.protective = True
+        start_move = fake_rtde.control.moveL
+
+        def move_then_protective_stop(*args, **kwargs):
+            # The stop comes once the move runs, so the driver must stop the move (stopL); set
+            # before it, the monitor could see it first and no move would start at all.
+            started = start_move(*args, **kwargs)
+            fake_rtde.receive.protective = True
+            return started
+
+        fake_rtde.control.moveL = move_then_protective_stop
         with pytest.raises(ProtectiveStopError):
             arm.move_l([0.0, 0.2, 0.1, 3.14159, 0, 0])
 
