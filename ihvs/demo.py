@@ -54,7 +54,9 @@ class DemoPlan:
 
 
 FULL = DemoPlan("full", episodes=60, ihvs_epochs=None, cfil_epochs=None, trials=30, sequences=10)
-QUICK = DemoPlan("quick", episodes=24, ihvs_epochs=40, cfil_epochs=15, trials=8, sequences=3)
+# The quick look keeps the paper's 60 episodes: the goal predictor learns from one in-hand image
+# per episode, and with 24 it misses by 5 mm. Half the epochs still place within 1 mm.
+QUICK = DemoPlan("quick", episodes=60, ihvs_epochs=50, cfil_epochs=15, trials=8, sequences=3)
 
 
 def _derived_config(source: Path, out: Path, epochs: int | None, threads: int) -> Path:
