@@ -11,10 +11,8 @@ at most 10 ms), with torch on one thread and the process pinned to one core.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
-from pathlib import Path
 
 os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 os.environ["LP_NUM_THREADS"] = "1"
@@ -24,12 +22,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from ihvs.cell import open_cell  # noqa: E402
-from ihvs.config import load_cell, load_product, pose  # noqa: E402
-from ihvs.control import camera_crop, clip_xy  # noqa: E402
-from ihvs.estimators import load_estimator  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-
+from ihvs.config import pose  # noqa: E402
+from ihvs.control import camera_crop, clip_xy, model_input  # noqa: E402
+from common import load_setup, model_parser  # noqa: E402
 
 def _ms(values) -> str:
     ms = np.asarray(values) * 1000.0
@@ -37,16 +32,11 @@ def _ms(values) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--product", type=Path, default=REPO / "configs/products/led_package.yaml", help="product config")
-    parser.add_argument("--cell", type=Path, default=REPO / "configs/cells/sim.yaml")
+    parser = model_parser(__doc__)
     parser.add_argument("--ticks", type=int, default=1000)
     parser.add_argument("--frames", type=int, default=40)
     args = parser.parse_args()
-    cell_config = load_cell(args.cell)
-    product = load_product(args.product)
-    estimator = load_estimator(args.model, cell_config, product, threads=1)
+    cell_config, product, estimator = load_setup(args, threads=1)
     torch.set_num_threads(1)
     control = cell_config.control
     rng = np.random.default_rng(0)
@@ -59,7 +49,7 @@ def main() -> None:
             cell.arm.move_l(pose(centre + rng.uniform(-0.015, 0.015, 2), product.servo_z_m))
             frames.append(camera.read(control.frame_timeout_s))
         cell.arm.move_l(pose(centre, product.servo_z_m))
-        goal = estimator.goal(camera_crop(product, "inhand", cell.cameras["inhand"]).apply(cell.cameras["inhand"].read().image)).mean_m
+        goal = estimator.goal(model_input(cell, product, "inhand", control)).mean_m
         parts = {"crop": [], "encode": [], "law + speed_l": [], "total": []}
         for i in range(args.ticks + 20):
             frame = frames[i % len(frames)]

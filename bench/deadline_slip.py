@@ -12,40 +12,29 @@ goal it cannot reach exactly (tolerance 1 um), so every tick does its full work.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
 from ihvs.cell import open_cell  # noqa: E402
-from ihvs.config import load_cell, load_product, pose  # noqa: E402
-from ihvs.control import camera_crop, servo  # noqa: E402
-from ihvs.estimators import load_estimator  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-
+from ihvs.config import pose  # noqa: E402
+from ihvs.control import model_input, servo  # noqa: E402
+from common import load_setup, model_parser  # noqa: E402
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--product", type=Path, default=REPO / "configs/products/led_package.yaml", help="product config")
-    parser.add_argument("--cell", type=Path, default=REPO / "configs/cells/sim.yaml")
+    parser = model_parser(__doc__)
     parser.add_argument("--ticks", type=int, default=120)
     args = parser.parse_args()
-    base = load_cell(args.cell)
-    cell_config = base.model_copy(update={"sim": base.sim_world.model_copy(update={"realtime": True})})
+    cell_config, product, estimator = load_setup(args, threads=1, realtime=True)
     control = cell_config.control.model_copy(update={"tolerance_mm": 0.001, "max_ticks": args.ticks})
-    product = load_product(args.product)
-    estimator = load_estimator(args.model, cell_config, product, threads=1)
     with open_cell(cell_config, product) as cell:
         cell.gripper.activate()
         start = cell.arm.tcp_pose()[:2] + (0.008, -0.006)
         cell.arm.move_l(pose(start, product.servo_z_m))
-        goal = estimator.goal(camera_crop(product, "inhand", cell.cameras["inhand"]).apply(cell.cameras["inhand"].read().image))
+        goal = estimator.goal(model_input(cell, product, "inhand", control))
         wall = time.perf_counter()
         result = servo(cell, product, estimator, goal.mean_m, control)
         wall = time.perf_counter() - wall

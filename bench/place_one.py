@@ -10,36 +10,25 @@ of which the servo took how many seconds and ticks, and the wall time.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
 from ihvs.cell import open_cell  # noqa: E402
-from ihvs.config import load_cell, load_product  # noqa: E402
-from ihvs.estimators import load_estimator  # noqa: E402
 from ihvs.drivers.errors import DeviceError  # noqa: E402
 from ihvs.errors import ControlError  # noqa: E402
 from ihvs.packing import PackSettings, pack_sequence  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-
+from common import load_setup, model_parser  # noqa: E402
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--product", type=Path, default=REPO / "configs/products/led_package.yaml", help="product config")
-    parser.add_argument("--cell", type=Path, default=REPO / "configs/cells/sim.yaml")
+    parser = model_parser(__doc__)
     parser.add_argument("--sequences", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    cell_config = load_cell(args.cell)
-    product = load_product(args.product)
-    estimator = load_estimator(args.model, cell_config, product)
+    cell_config, product, estimator = load_setup(args)
     rows = []
     rng = np.random.default_rng(args.seed)
     with open_cell(cell_config, product) as cell:

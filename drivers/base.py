@@ -102,6 +102,7 @@ class Arm(Device):
     def __init__(self, name: str, limits: ArmLimits):
         super().__init__(name)
         self.limits = limits
+        self._move_watch: Callable[[], None] | None = None  # the running move_l's watch
 
     def tcp_pose(self) -> np.ndarray:
         """Current TCP pose ``[x, y, z, rx, ry, rz]``."""
@@ -143,9 +144,8 @@ class Arm(Device):
 
     def _poll_move_watch(self) -> None:
         """Drivers call this from their move's wait loop; it runs the caller's watch, if any."""
-        watch = getattr(self, "_move_watch", None)
-        if watch is not None:
-            watch()
+        if self._move_watch is not None:
+            self._move_watch()
 
     @abc.abstractmethod
     def _tcp_pose(self) -> np.ndarray: ...

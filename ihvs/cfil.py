@@ -151,8 +151,7 @@ class CfilModel:
         return cls(net, info)
 
     def save(self, path: str | Path) -> Path:
-        info = {k: v for k, v in self.info.items() if k not in ("format", "version", "sha256")}
-        return save_checkpoint(path, self.net.state_dict(), info)
+        return save_checkpoint(path, self.net.state_dict(), self.info)
 
     def check_compatible(self, cell: CellConfig, product: ProductConfig) -> None:
         check_compatible(self.info, cell, product, source=f"CFIL model for {self.info['product_name']}")

@@ -31,6 +31,7 @@ METADATA_KEY = "ihvs"
 # Product settings that do not change what the cameras see or where the goal lies; a model
 # stays valid when only these change. Crops are compared per camera, separately.
 _PRODUCT_IGNORED = ("crops", "supply", "mass_kg")
+_OWN_KEYS = ("format", "version", "sha256")
 
 
 def weights_digest(tensors: dict[str, torch.Tensor]) -> str:
@@ -44,13 +45,16 @@ def weights_digest(tensors: dict[str, torch.Tensor]) -> str:
 
 
 def save_checkpoint(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> Path:
-    """Write ``tensors`` and ``meta`` atomically (a crash never leaves half a model file)."""
+    """Write ``tensors`` and ``meta`` atomically (a crash never leaves half a model file).
+    ``meta`` may be the document of a file read before: the keys this function owns (format,
+    version, digest) are written anew."""
     from safetensors.torch import save
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {name: t.detach().contiguous().cpu() for name, t in tensors.items()}
-    document = {"format": FORMAT, "version": VERSION, **meta, "sha256": weights_digest(tensors)}
+    kept = {k: v for k, v in meta.items() if k not in _OWN_KEYS}
+    document = {"format": FORMAT, "version": VERSION, **kept, "sha256": weights_digest(tensors)}
     tmp = path.with_name(f".{path.name}.partial")
     # Written by us rather than by safetensors' save_file, which leaves the file readable by its
     # owner only; a model is meant to be shared.

@@ -81,8 +81,7 @@ class IhvsModel:
         return cls(net, info)
 
     def save(self, path: str | Path) -> Path:
-        info = {k: v for k, v in self.info.items() if k not in ("format", "version", "sha256")}
-        return save_checkpoint(path, self.net.state_dict(), info)
+        return save_checkpoint(path, self.net.state_dict(), self.info)
 
     @property
     def guard_calibration(self):
@@ -124,18 +123,12 @@ class IhvsModel:
     def hand_reconstruction_error(self, image64: np.ndarray) -> float:
         """Mean squared pixel error (pixels in 0..1) of p(I | x) decoded at the mean of q(x | I).
         High for a scene the model never saw."""
-        with torch.inference_mode():
-            image = _one(image64)
-            mean, _ = self.net.encode_hand(image)
-            return float(((self.net.decode_hand(mean) - image) ** 2).mean())
+        return float(self.hand_signals(np.asarray(image64)[None])["hand_recon"][0])
 
     def inhand_reconstruction_error(self, image64: np.ndarray) -> float:
         """Mean squared pixel error of p(I_z | z) decoded at the mean of q(z | I_z). High for an
         unfamiliar product or grip."""
-        with torch.inference_mode():
-            image = _one(image64)
-            z, _ = self.net.encode_inhand(image)
-            return float(((self.net.decode_inhand(z) - image) ** 2).mean())
+        return float(self.inhand_signals(np.asarray(image64)[None])["inhand_recon"][0])
 
     # --- inference: many frames (evaluation) ----------------------------------------------
     def encode_hand_batch(self, images64: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:

@@ -21,6 +21,7 @@ from ihvs.drivers.errors import (
     EmergencyStopError,
     LimitError,
     NotConnectedError,
+    ObjectLostError,
     ProtectiveStopError,
     UnreachableError,
 )
@@ -169,6 +170,25 @@ def test_an_interrupted_move_is_stopped(fake_rtde):
             arm.move_l([0.1, 0.25, 0.2, 3.14159, 0, 0])
         names = fake_rtde.log.names()
         assert "stopL" in names[names.index("moveL"):]
+
+
+def test_a_move_whose_watch_raises_is_stopped_at_once_and_the_error_propagates(fake_rtde):
+    fake_rtde.prepare_control = lambda c: setattr(c, "move_duration_s", 5.0)
+    polls = []
+
+    def product_lost():
+        polls.append(time.monotonic())
+        if len(polls) == 3:
+            raise ObjectLostError("gripper lost the product", "gripper")
+
+    with make_arm(fake_rtde) as arm:
+        start = time.monotonic()
+        with pytest.raises(ObjectLostError):
+            arm.move_l([0.1, 0.25, 0.2, 3.14159, 0, 0], watch=product_lost)
+        assert time.monotonic() - start < 0.5, "the watch runs while the move goes on, not after it"
+        names = fake_rtde.log.names()
+        assert {"stopL", "speedStop"} <= set(names[names.index("moveL"):])
+        assert arm._move_watch is None  # a later move does not run this watch
 
 
 def test_a_failing_speed_l_stops_the_arm_and_is_typed(fake_rtde):
